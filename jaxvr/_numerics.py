@@ -1,0 +1,40 @@
+"""NaN-safe numerical helpers shared by the pre-integration formulas.
+
+Every helper here is safe in value *and* in gradient: where a naive expression would produce a
+NaN in a branch that `jnp.where` discards, the input of that branch is first replaced by a
+harmless value (the double-`where` trick), so no NaN can leak into reverse-mode gradients.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def opacity_from_depth(x: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """Opacity `1 - exp(-x)` of an optical depth `x >= 0`, computed as `-expm1(-x)`.
+
+    In float32, `1 - exp(-x)` is exactly 0 for `x` below about 6e-8; `-expm1(-x)` keeps full
+    relative precision down to the smallest normal number. Shape is preserved.
+    """
+    return -jnp.expm1(-x)
+
+
+def attenuated_length(x: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """`phi(x) = (1 - exp(-x)) / x`, with `phi(0) = 1`, safe in value and gradient.
+
+    `phi` is the factor that turns the emission of a homogeneous piece into its attenuated
+    contribution: a piece of optical depth `x` emitting `tau*c` over length `l` contributes
+    `tau*c * l * phi(x)`. Shape is preserved.
+    """
+    small = x < 1e-3
+    xs = jnp.where(small, jnp.ones_like(x), x)
+    big = -jnp.expm1(-xs) / xs
+    # Taylor series, accurate to < 1e-13 for x < 1e-3.
+    series = 1.0 - x / 2.0 + x * x / 6.0 - x * x * x / 24.0
+    return jnp.where(small, series, big)
+
+
+def safe_divide(num: Float[Array, "*b"], den: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """`num / den` where `den != 0`, and 0 where `den == 0`; no NaN in value or gradient."""
+    zero = den == 0
+    den_safe = jnp.where(zero, jnp.ones_like(den), den)
+    return jnp.where(zero, jnp.zeros_like(num), num / den_safe)

@@ -1,0 +1,304 @@
+"""Integral functions, summed-area and summed-volume tables, and box integrals (paper §3, §4.1).
+
+For a piecewise-constant TF with `R_1 x ... x R_F` bins, the integral functions `T` and `K`
+(paper Eq. 13-14; in 1-D the `T(s)`, `K(s)` of Eq. 4 and 6) are tabulated on the bin *corners*:
+an array `(R_1 + 1) x ... x (R_F + 1) x 4` (channel 0: `T`, channels 1-3: `K`), zero on the low
+faces. Multilinear interpolation of these corners is the exact integral of the piecewise-constant
+TF, for any box.
+
+All coordinates below are *bin coordinates* `u_f = (s_f - lo_f) / (hi_f - lo_f) * R_f`, so a bin
+has unit width and a table value integrated over one whole bin is the bin's value.
+
+Precision. The paper's "iteratively summing left and lower neighbours" in float32 accumulates
+rounding error linearly in the table size. Here every prefix sum is a pairwise (tree) sum
+(`lax.associative_scan`), whose error grows with `log2(R)`; `experiments/sat_precision.py`
+measures both against float64 (numbers in docs/numerics.md).
+
+Degenerate boxes. `box_mean` never divides a difference of large corner values by a small box
+width: each axis of a box is split into a partial first bin, whole middle bins and a partial last
+bin, the partial bins are read directly from the table, and only the whole middle bins come from
+prefix sums (for which the width is >= 1). For this `IntegralTable` keeps, besides the full
+summed-area table, the tables prefix-summed along every subset of the axes (`2^F` in all, the
+empty subset being the TF table itself). The mean over a box of zero width is the point value,
+exactly; the cost is `4^F` lookups per box, the same as multilinear interpolation of `2^F` corners.
+"""
+
+import itertools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .tf._base import AbstractTF, TFTable
+
+LOOKUPS = ("linear", "nearest")
+
+
+def prefix_sum(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
+    """Inclusive pairwise prefix sum of `x` along `axis` with a zero prepended.
+
+    Shape: `x.shape` with `axis` one longer. Pairwise (tree) summation keeps the rounding error
+    `O(log2 n)` ulps of the total instead of the `O(n)` of a running sum.
+    """
+    s = jax.lax.associative_scan(jnp.add, x, axis=axis)
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (1, 0)
+    return jnp.pad(s, pad)
+
+
+def summed_area_table(values: Float[Array, "*bins C"]) -> Float[Array, "*corners C"]:
+    """Summed-area (F = 2) / summed-volume (F = 3) table / integral function (F = 1) over the bin
+    corners: `values` `(R_1, ..., R_F, C)` -> `(R_1 + 1, ..., R_F + 1, C)`, zero on the low faces.
+    Entry `[i_1, ..., i_F]` is the sum of all bins `< (i_1, ..., i_F)` (paper Eq. 13-14)."""
+    out = values
+    for axis in range(values.ndim - 1):
+        out = prefix_sum(out, axis)
+    return out
+
+
+class IntegralTable(eqx.Module):
+    """The integral tables of one TF: `prefix[m]` is the 4-channel table `(tau, tau*c)` summed
+    along the axes in bitmask `m` (axis f is bit f): shape `R_f + 1` on summed axes and `R_f` on
+    the others, channel last. `prefix[0]` is the TF table itself, `prefix[2^F - 1]` the full
+    summed-area table. `tau_scale` is the table's largest `tau` (1 where the table is all zero),
+    the scale that `eps` is relative to. `domain` and `shape` are static.
+    """
+
+    prefix: tuple[Float[Array, "..."], ...]
+    tau_scale: Float[Array, ""]
+    domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
+    shape: tuple[int, ...] = eqx.field(static=True)
+
+    @property
+    def ndim(self) -> int:
+        """Number of TF dimensions F."""
+        return len(self.shape)
+
+    @property
+    def table(self) -> Float[Array, "*bins 4"]:
+        """The TF table `(R_1, ..., R_F, 4)`: channel 0 `tau`, channels 1-3 `tau*c`."""
+        return self.prefix[0]
+
+    @property
+    def sat(self) -> Float[Array, "*corners 4"]:
+        """The full summed-area table `(R_1 + 1, ..., R_F + 1, 4)`."""
+        return self.prefix[-1]
+
+    def to_bins(self, s: Float[Array, "*b F"]) -> Float[Array, "*b F"]:
+        """Bin coordinates `u_f = (s_f - lo_f) / (hi_f - lo_f) * R_f` of values `s` `(..., F)`."""
+        lo = jnp.asarray([d[0] for d in self.domain], dtype=s.dtype)
+        width = jnp.asarray([d[1] - d[0] for d in self.domain], dtype=s.dtype)
+        r = jnp.asarray(self.shape, dtype=s.dtype)
+        return (s - lo) * (r / width)
+
+
+def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
+    """Build the `IntegralTable` (all `2^F` prefix tables) of a TF or a `TFTable`."""
+    t = tf.table() if isinstance(tf, AbstractTF) else tf
+    if not isinstance(t, TFTable):
+        raise ValueError(f"tf must be a transfer function or a TFTable, got {type(tf).__name__}")
+    values = jnp.concatenate([t.tau[..., None], t.tau_c], axis=-1)
+    f = t.tau.ndim
+    prefix = []
+    for mask in range(2**f):
+        out = values
+        for axis in range(f):
+            if mask >> axis & 1:
+                out = prefix_sum(out, axis)
+        prefix.append(out)
+    tmax = jax.lax.stop_gradient(jnp.max(t.tau))
+    scale = jnp.where(tmax > 0, tmax, jnp.ones_like(tmax))
+    return IntegralTable(tuple(prefix), scale, t.domain, t.shape)
+
+
+def _as_table(tf) -> IntegralTable:
+    return tf if isinstance(tf, IntegralTable) else integral_table(tf)
+
+
+def _gather(arr: Array, idx: list) -> Array:
+    """`arr[idx_1, ..., idx_F, :]` for integer index arrays of one broadcast shape."""
+    return arr[tuple(idx)]
+
+
+def _multilinear(sat: Array, u: Float[Array, "*b F"]) -> Float[Array, "*b C"]:
+    """Multilinear interpolation of corner table `sat` at corner coordinates `u` (clamped to
+    `[0, R_f]`): `2^F` corner reads."""
+    f = u.shape[-1]
+    i0, t = [], []
+    for a in range(f):
+        r = sat.shape[a] - 1
+        ua = jnp.clip(u[..., a], 0, r)
+        fl = jnp.clip(jnp.floor(ua), 0, r - 1)
+        i0.append(fl.astype(jnp.int32))
+        t.append(ua - fl)
+    out = 0.0
+    for corner in itertools.product((0, 1), repeat=f):
+        w = 1.0
+        for a, c in enumerate(corner):
+            w = w * (t[a] if c else 1.0 - t[a])
+        out = out + w[..., None] * _gather(sat, [i0[a] + c for a, c in enumerate(corner)])
+    return out
+
+
+def _inclusion_exclusion(corner_value, lo, hi, f: int):
+    """Paper Fig. 1: the box sum is the signed sum of a corner function over the `2^F` corners
+    (sign `(-1)^(number of low coordinates)`)."""
+    out = 0.0
+    for corner in itertools.product((0, 1), repeat=f):
+        sign = (-1) ** (f - sum(corner))
+        out = out + sign * corner_value([hi[a] if c else lo[a] for a, c in enumerate(corner)])
+    return out
+
+
+def box_integral(
+    tf, s_lo: Float[Array, "*b F"], s_hi: Float[Array, "*b F"], *, lookup: str = "linear"
+) -> Float[Array, "*b 4"]:
+    """Integral of `(tau, tau*c)` over the box `[s_lo, s_hi]` in *bin units* (one whole bin
+    contributes its value), by inclusion-exclusion over the `2^F` corners of the summed-area table
+    (paper Fig. 1, Eq. 11-12 numerators and denominators).
+
+    `s_lo`, `s_hi`: `(..., F)` TF-domain values, clipped to the domain. `lookup="linear"`
+    interpolates the corner table multilinearly (exact for the piecewise-constant TF);
+    `"nearest"` rounds each corner to the nearest table corner, as the paper's GPU did.
+    Returns `(..., 4)`: `Delta T` then `Delta K`.
+    """
+    table = _as_table(tf)
+    _check_points(table, s_lo, "s_lo")
+    _check_points(table, s_hi, "s_hi")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    ulo, uhi = table.to_bins(s_lo), table.to_bins(s_hi)
+    f = table.ndim
+    if lookup == "nearest":
+        ulo, uhi = _snap(table, ulo), _snap(table, uhi)
+
+    def corner(c):
+        return _multilinear(table.sat, jnp.stack(c, axis=-1))
+
+    return _inclusion_exclusion(corner, [ulo[..., a] for a in range(f)],
+                                [uhi[..., a] for a in range(f)], f)
+
+
+def _snap(table: IntegralTable, u):
+    r = jnp.asarray(table.shape, dtype=u.dtype)
+    return jnp.round(jnp.clip(u, 0, r))
+
+
+def _check_points(table: IntegralTable, s, name: str):
+    if s.ndim < 1 or s.shape[-1] != table.ndim:
+        raise ValueError(
+            f"{name} must have the {table.ndim} TF fields in its last axis, got shape {s.shape}"
+        )
+
+
+def box_mean(
+    tf,
+    s_lo: Float[Array, "*b F"],
+    s_hi: Float[Array, "*b F"],
+    *,
+    lookup: str = "linear",
+    min_texel: bool = True,
+) -> Float[Array, "*b 4"]:
+    """Mean of `(tau, tau*c)` over the box `[s_lo, s_hi]` (`Delta T / V` and `Delta K / V` of
+    paper Eq. 11-12), `(..., F)` values -> `(..., 4)`.
+
+    `lookup="linear"`: exact for the piecewise-constant TF, values outside the domain are clamped
+    (the TF is extended by its boundary bins), and a box of zero width on any axis gives the point
+    value on that axis exactly (see the module notes: no large differences are divided by small
+    widths). `lookup="nearest"`: the paper's GPU path (§4.1): box corners are rounded to table
+    corners, and with `min_texel=True` the upper corner is kept at least one texel above the lower
+    one ("adding the missing distance"); `min_texel=False` reproduces the failure the paper
+    guards against (a box narrower than a texel averages to 0 or to twice the value).
+    `s_lo <= s_hi` is not required: each axis is sorted first.
+    """
+    table = _as_table(tf)
+    _check_points(table, s_lo, "s_lo")
+    _check_points(table, s_hi, "s_hi")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    u1, u2 = table.to_bins(s_lo), table.to_bins(s_hi)
+    ulo, uhi = jnp.minimum(u1, u2), jnp.maximum(u1, u2)
+    if lookup == "nearest":
+        return _box_mean_nearest(table, ulo, uhi, min_texel)
+    return _box_mean_linear(table, ulo, uhi)
+
+
+def _box_mean_nearest(table: IntegralTable, ulo, uhi, min_texel: bool):
+    f = table.ndim
+    r = jnp.asarray(table.shape, dtype=ulo.dtype)
+    lo, hi = _snap(table, ulo), _snap(table, uhi)
+    if min_texel:
+        lo = jnp.minimum(lo, r - 1)
+        hi = jnp.maximum(hi, lo + 1)
+        vol = jnp.prod(hi - lo, axis=-1)
+    else:
+        vol = jnp.prod(jnp.clip(uhi, 0, r) - jnp.clip(ulo, 0, r), axis=-1)
+
+    def corner(c):
+        return _gather(table.sat, [x.astype(jnp.int32) for x in c])
+
+    total = _inclusion_exclusion(corner, [lo[..., a] for a in range(f)],
+                                 [hi[..., a] for a in range(f)], f)
+    zero = vol == 0
+    vol_safe = jnp.where(zero, jnp.ones_like(vol), vol)
+    return jnp.where(zero[..., None], jnp.zeros_like(total), total / vol_safe[..., None])
+
+
+def _axis_pieces(ulo, uhi, r: int):
+    """Split `[ulo, uhi]` (bin units, one axis) into a first partial bin `i0`, whole bins
+    `[i0 + 1, i1)` and a last partial bin `i1`, with weights that sum to 1 (mean weights).
+
+    Out-of-domain parts belong to the boundary bins. Within one bin the weights are (1, 0, 0)
+    whatever the width, which is what makes a zero-width box exact.
+    """
+    dt = ulo.dtype
+    i0 = jnp.clip(jnp.floor(ulo), 0, r - 1)
+    i1 = jnp.clip(jnp.floor(uhi), 0, r - 1)
+    same = i0 == i1
+    w_first = i0 + 1 - ulo
+    w_last = uhi - i1
+    n_mid = i1 - i0 - 1
+    width = w_first + n_mid + w_last
+    width_safe = jnp.where(same, jnp.ones_like(width), width)
+    one, zero = jnp.ones_like(ulo), jnp.zeros_like(ulo)
+    m_first = jnp.where(same, one, w_first / width_safe)
+    m_mid = jnp.where(same, zero, 1.0 / width_safe)
+    m_last = jnp.where(same, zero, w_last / width_safe)
+    ints = (i0.astype(jnp.int32), i1.astype(jnp.int32))
+    del dt
+    return ints, (m_first, m_mid, m_last)
+
+
+def _box_mean_linear(table: IntegralTable, ulo, uhi):
+    f = table.ndim
+    idx, weights = [], []
+    for a in range(f):
+        ints, ws = _axis_pieces(ulo[..., a], uhi[..., a], table.shape[a])
+        idx.append(ints)
+        weights.append(ws)
+    out = 0.0
+    for pieces in itertools.product((0, 1, 2), repeat=f):
+        mask = sum(1 << a for a, p in enumerate(pieces) if p == 1)
+        arr = table.prefix[mask]
+        w = 1.0
+        for a, p in enumerate(pieces):
+            w = w * weights[a][p]
+        span_axes = [a for a, p in enumerate(pieces) if p == 1]
+        val = 0.0
+        # Inclusion-exclusion over the span axes: sum of bins [i0 + 1, i1) = P[i1] - P[i0 + 1].
+        for signs in itertools.product((0, 1), repeat=len(span_axes)):
+            ix, sign = [], 1
+            for a, p in enumerate(pieces):
+                i0, i1 = idx[a]
+                if p == 0:
+                    ix.append(i0)
+                elif p == 2:
+                    ix.append(i1)
+                else:
+                    hi = signs[span_axes.index(a)]
+                    ix.append(i1 if hi else i0 + 1)
+                    sign = sign if hi else -sign
+            val = val + sign * _gather(arr, ix)
+        out = out + w[..., None] * val
+    return out

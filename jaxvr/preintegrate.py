@@ -1,0 +1,220 @@
+"""Pre-integrated opacity and colour of ray segments and of boxes (paper §3, Eq. 1-12).
+
+Three colour formulas, selected by `formula=`:
+
+- `"kraus"` (paper Eq. 8, 11-12): `alpha = 1 - exp(-d * mean tau)`,
+  `C = alpha * mean(tau c) / (mean tau + eps)`. Robust: finite where the TF is empty, and it
+  converges to the averaged colour as `alpha -> 1`.
+- `"engel"` (Engel et al. 2001, paper Eq. 4 and 6): the same `alpha`, `C = d * mean(tau c)`,
+  which neglects self-attenuation and grows without bound in `d`.
+- `"exact"` (paper Eq. 1-2): the volume-rendering integral with self-attenuation along the
+  straight segment from `s_front` to `s_back` in TF space, in closed form for the
+  piecewise-constant TF: the segment is split at every bin boundary it crosses and the
+  homogeneous pieces are composited analytically.
+
+Means are over the value box (`Delta T / V` of Eq. 11), which for a 1-D segment is
+`(T(s_b) - T(s_f)) / (s_b - s_f)` of Eq. 4. jaxvr adds `eps` to the *mean* extinction rather
+than to `Delta T`: the two agree up to a rescaling of `eps` by the box volume, but the mean is well
+defined for a box of zero width (the point value), so the robustness does not depend on how thin
+the box is. `eps` is relative to the table's largest extinction (`IntegralTable.tau_scale`).
+
+Surfaceness (paper Eq. 9-10) scales the optical depth `d * mean tau` by
+`Surfaceness.extinction_scale`; the colour uses the same `alpha`, nothing else changes.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._numerics import attenuated_length, opacity_from_depth
+from .integrals import LOOKUPS, IntegralTable, _as_table, _check_points, box_mean
+from .tf.surfaceness import Surfaceness
+
+FORMULAS = ("kraus", "engel", "exact")
+DEFAULT_EPS = 1e-10
+
+
+def _check_formula(formula: str, allowed=FORMULAS):
+    if formula not in allowed:
+        raise ValueError(f"formula must be one of {allowed}, got {formula!r}")
+
+
+def _optical_scale(d, s_mid, surfaceness, gradient, dtype):
+    """`d` times the Eq. 10 factor (just `d` without surfaceness)."""
+    d = jnp.asarray(d, dtype=dtype)
+    if surfaceness is None:
+        if gradient is not None:
+            raise ValueError("gradient was given without surfaceness")
+        return d
+    if not isinstance(surfaceness, Surfaceness):
+        raise ValueError(f"surfaceness must be a Surfaceness, got {type(surfaceness).__name__}")
+    if gradient is None:
+        raise ValueError("surfaceness needs gradient= (the gradient magnitude per field, (..., F))")
+    gradient = jnp.asarray(gradient, dtype=dtype)
+    if gradient.shape[-1:] != s_mid.shape[-1:]:
+        raise ValueError(
+            f"gradient must have the {s_mid.shape[-1]} fields in its last axis, got {gradient.shape}"
+        )
+    if surfaceness.ndim != s_mid.shape[-1]:
+        raise ValueError(
+            f"surfaceness has {surfaceness.ndim} fields but the TF has {s_mid.shape[-1]}"
+        )
+    return d * surfaceness.extinction_scale(s_mid, gradient)
+
+
+def colour_from_means(
+    mean: Float[Array, "*b 4"],
+    d: Float[Array, "*b"],
+    *,
+    formula: str = "kraus",
+    eps_abs: Float[Array, ""] | float = 0.0,
+) -> tuple[Float[Array, "*b 3"], Float[Array, "*b"]]:
+    """Opacity and premultiplied colour of a segment of length `d` from the box means
+    `(mean tau, mean tau*c)` `(..., 4)`: Eq. 4/11 for `alpha`, Eq. 8/12 (`"kraus"`, with the
+    absolute `eps_abs`) or Eq. 6 (`"engel"`) for the colour. Returns `(rgb (..., 3), alpha (...))`.
+    """
+    _check_formula(formula, ("kraus", "engel"))
+    mt, mk = mean[..., 0], mean[..., 1:]
+    alpha = opacity_from_depth(d * mt)  # Eq. 4 / Eq. 11
+    if formula == "engel":
+        rgb = d[..., None] * mk  # Eq. 6
+    else:
+        # Eq. 8 / Eq. 12 with the robust denominator. mean tau >= 0, so the denominator is
+        # >= eps_abs > 0 and neither value nor gradient can be NaN.
+        rgb = alpha[..., None] * mk / (mt + eps_abs)[..., None]
+    return rgb, alpha
+
+
+def preintegrate_box(
+    tf,
+    s_min: Float[Array, "*b F"],
+    s_max: Float[Array, "*b F"],
+    d: Float[Array, "*b"] | float,
+    *,
+    formula: str = "kraus",
+    eps: float = DEFAULT_EPS,
+    lookup: str = "linear",
+    min_texel: bool = True,
+    surfaceness: Surfaceness | None = None,
+    gradient: Float[Array, "*b F"] | None = None,
+) -> tuple[Float[Array, "*b 3"], Float[Array, "*b"]]:
+    """Opacity and colour of a pixel frustum (or any segment) from its value box (Eq. 11-12).
+
+    `tf`: a TF module, a `TFTable` or a prebuilt `IntegralTable` (build it once outside loops).
+    `s_min`, `s_max`: `(..., F)` per-field range of the samples; `d` `(...)`: the segment length
+    in world units. `formula`: `"kraus"` or `"engel"`. `eps`: relative to the table's largest
+    extinction. `lookup`, `min_texel`: see `box_mean`. `surfaceness` with `gradient` (the gradient
+    magnitude per field, `(..., F)`) applies Eq. 10 with `chi` at the box centre.
+    Returns premultiplied `rgb` `(..., 3)` and `alpha` `(...)`.
+    """
+    _check_formula(formula, ("kraus", "engel"))
+    table = _as_table(tf)
+    s_min, s_max = jnp.asarray(s_min), jnp.asarray(s_max)
+    mean = box_mean(table, s_min, s_max, lookup=lookup, min_texel=min_texel)
+    dt = mean.dtype
+    d_eff = _optical_scale(d, 0.5 * (s_min + s_max), surfaceness, gradient, dt)
+    d_eff = jnp.broadcast_to(d_eff, mean.shape[:-1])
+    eps_abs = jnp.asarray(eps, dt) * table.tau_scale.astype(dt)
+    return colour_from_means(mean, d_eff, formula=formula, eps_abs=eps_abs)
+
+
+def preintegrate(
+    tf,
+    s_front: Float[Array, "*b F"],
+    s_back: Float[Array, "*b F"],
+    d: Float[Array, "*b"] | float,
+    *,
+    formula: str = "kraus",
+    eps: float = DEFAULT_EPS,
+    lookup: str = "linear",
+    min_texel: bool = True,
+    surfaceness: Surfaceness | None = None,
+    gradient: Float[Array, "*b F"] | None = None,
+) -> tuple[Float[Array, "*b 3"], Float[Array, "*b"]]:
+    """Pre-integrated premultiplied colour `(..., 3)` and opacity `(...)` of ray segments.
+
+    A segment has length `d` (world units, broadcast against the batch), front values `s_front`
+    and back values `s_back` `(..., F)` (the F TF fields in the last axis), and the values are
+    assumed linear in between. `tf` is a TF module, a `TFTable` or a prebuilt `IntegralTable`.
+
+    - `formula="kraus"` (default): paper Eq. 8 (F = 1) and Eq. 11-12 (F >= 2, over the box
+      spanned by front and back values), the robust eps-ratio; `eps` is relative to the table's
+      largest extinction (default 1e-10).
+    - `formula="engel"`: Eq. 4 and 6 (box version for F >= 2).
+    - `formula="exact"`: Eq. 1-2 with self-attenuation along the straight line in TF space,
+      in closed form (split at every bin boundary). `eps` and `lookup` do not apply.
+
+    `lookup`: `"linear"` (exact integrals) or `"nearest"` (the paper's GPU lookups, with its
+    one-texel minimum width unless `min_texel=False`). `surfaceness` and `gradient` (`(..., F)`
+    gradient magnitudes) apply paper Eq. 9-10.
+    """
+    _check_formula(formula)
+    table = _as_table(tf)
+    s_front, s_back = jnp.asarray(s_front), jnp.asarray(s_back)
+    _check_points(table, s_front, "s_front")
+    _check_points(table, s_back, "s_back")
+    if s_front.shape != s_back.shape:
+        raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    if formula != "exact":
+        return preintegrate_box(
+            table, jnp.minimum(s_front, s_back), jnp.maximum(s_front, s_back), d,
+            formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
+            surfaceness=surfaceness, gradient=gradient,
+        )
+    dt = table.table.dtype
+    d_eff = _optical_scale(d, 0.5 * (s_front + s_back), surfaceness, gradient, dt)
+    d_eff = jnp.broadcast_to(d_eff, s_front.shape[:-1])
+    return exact_segment(table, s_front, s_back, d_eff)
+
+
+def exact_segment(
+    tf,
+    s_front: Float[Array, "*b F"],
+    s_back: Float[Array, "*b F"],
+    d: Float[Array, "*b"],
+) -> tuple[Float[Array, "*b 3"], Float[Array, "*b"]]:
+    """Paper Eq. 1-2 in closed form for the piecewise-constant TF (values clamped to the domain).
+
+    The segment `s(w) = (1 - w) s_front + w s_back`, `w in [0, 1]`, is split at the parameters
+    where any field crosses an interior bin boundary (at most `sum_f (R_f - 1)` of them); on a
+    piece of length `l_j` with constant `tau_j`, `tau_j c_j` and optical depth `x_j = d tau_j l_j`
+    the emission is `tau_j c_j d l_j phi(x_j)` (`phi(x) = (1 - e^-x) / x`), attenuated by
+    `exp(-sum_{i<j} x_i)`. Returns `(rgb (..., 3), alpha (...))`.
+    """
+    table = _as_table(tf)
+    ua, ub = table.to_bins(s_front), table.to_bins(s_back)
+    du = ub - ua
+    cuts = []
+    for a, r in enumerate(table.shape):
+        if r < 2:
+            continue
+        k = jnp.arange(1, r, dtype=ua.dtype)
+        moving = du[..., a] != 0
+        den = jnp.where(moving, du[..., a], jnp.ones_like(du[..., a]))
+        w = (k - ua[..., a, None]) / den[..., None]
+        valid = moving[..., None] & (w > 0) & (w < 1)
+        cuts.append(jnp.where(valid, w, jnp.ones_like(w)))
+    batch = ua.shape[:-1]
+    zero = jnp.zeros((*batch, 1), ua.dtype)
+    one = jnp.ones((*batch, 1), ua.dtype)
+    w = jnp.sort(jnp.concatenate([zero, *cuts, one], axis=-1), axis=-1) if cuts else \
+        jnp.concatenate([zero, one], axis=-1)
+    length = w[..., 1:] - w[..., :-1]  # (..., P)
+    mid = 0.5 * (w[..., 1:] + w[..., :-1])
+    u_mid = ua[..., None, :] + mid[..., None] * du[..., None, :]  # (..., P, F)
+    idx = [jnp.clip(jnp.floor(u_mid[..., a]), 0, r - 1).astype(jnp.int32)
+           for a, r in enumerate(table.shape)]
+    vals = table.table[tuple(idx)]  # (..., P, 4)
+    tau, tau_c = vals[..., 0], vals[..., 1:]
+    dl = jnp.asarray(d, ua.dtype)[..., None] * length
+    x = dl * tau
+    depth_before = jnp.cumsum(x, axis=-1) - x
+    emission = tau_c * (dl * attenuated_length(x) * jnp.exp(-depth_before))[..., None]
+    rgb = jnp.sum(emission, axis=-2)
+    alpha = opacity_from_depth(jnp.sum(x, axis=-1))
+    return rgb, alpha
+
+
+__all__ = ["FORMULAS", "IntegralTable", "colour_from_means", "exact_segment", "preintegrate",
+           "preintegrate_box"]
