@@ -1,0 +1,396 @@
+"""The volume: `F` scalar fields (F = 1, 2 or 3) on one regular grid (DESIGN §1).
+
+Arrays are `(nz, ny, nx)`; the world position of voxel `(k, j, i)` is
+`origin + (i·sx, j·sy, k·sz)`. Values between voxel centres are trilinear. The renderable domain
+is the box spanned by the voxel centres, `[origin, origin + ((nx-1)·sx, (ny-1)·sy, (nz-1)·sz)]`.
+
+Dtypes: floating fields keep the caller's dtype (float32 stays float32, float64 stays float64);
+integer and boolean fields are converted to float32. Nothing in this module upcasts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+__all__ = ["Volume"]
+
+_MAX_FIELDS = 3
+
+
+def _is_tracer(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _float_dtype(x) -> jnp.dtype:
+    """The dtype a field is stored in: its own floating dtype, else float32."""
+    dt = np.dtype(x.dtype)
+    if np.issubdtype(dt, np.complexfloating):
+        raise ValueError(f"fields: complex dtype {dt} is not supported; pass real values")
+    if np.issubdtype(dt, np.floating):
+        return dt
+    if np.issubdtype(dt, np.integer) or np.issubdtype(dt, np.bool_):
+        return np.dtype(np.float32)
+    raise ValueError(f"fields: dtype {dt} is not numeric")
+
+
+def _as_field_array(x, dtype=None) -> Array:
+    """`x` as a JAX array in `dtype` (default: its own float dtype, or float32 for integers)."""
+    if not hasattr(x, "dtype"):
+        x = np.asarray(x)
+    target = _float_dtype(x) if dtype is None else np.dtype(dtype)
+    if np.dtype(x.dtype) == target:
+        return jnp.asarray(x)
+    if isinstance(x, np.ndarray):
+        return jnp.asarray(x.astype(target))
+    return jnp.asarray(x).astype(target)
+
+
+def _triple(value, name: str, *, positive: bool) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in value)
+    except TypeError as e:
+        raise ValueError(f"{name} must be a sequence of 3 numbers (x, y, z); got {value!r}") from e
+    if len(vals) != 3:
+        raise ValueError(f"{name} must have 3 entries (x, y, z); got {len(vals)}: {value!r}")
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{name} must be finite; got {vals}")
+    if positive and not all(v > 0 for v in vals):
+        raise ValueError(f"{name} must be > 0 on every axis; got {vals}")
+    return vals
+
+
+def _stack_fields(fields) -> Array:
+    """One `(F, nz, ny, nx)` array from an array or a sequence of equal-shape 3-D arrays."""
+    if isinstance(fields, (list, tuple)):
+        if not 1 <= len(fields) <= _MAX_FIELDS:
+            raise ValueError(
+                f"fields: expected 1 to {_MAX_FIELDS} arrays, got a sequence of {len(fields)}"
+            )
+        arrays = [f if hasattr(f, "dtype") else np.asarray(f) for f in fields]
+        for idx, a in enumerate(arrays):
+            if a.ndim != 3:
+                raise ValueError(
+                    f"fields[{idx}] must be a 3-D array (nz, ny, nx); got shape {tuple(a.shape)}"
+                )
+            if a.shape != arrays[0].shape:
+                raise ValueError(
+                    f"fields[{idx}] has shape {tuple(a.shape)} but fields[0] has shape "
+                    f"{tuple(arrays[0].shape)}; all fields must share one grid"
+                )
+        dtype = _float_dtype(arrays[0])
+        return jnp.stack([_as_field_array(a, dtype) for a in arrays])
+    if not hasattr(fields, "dtype"):
+        fields = np.asarray(fields)
+    if fields.ndim == 3:
+        return _as_field_array(fields)[None]
+    if fields.ndim == 4:
+        if not 1 <= fields.shape[0] <= _MAX_FIELDS:
+            raise ValueError(
+                f"fields: a stacked array must be (F, nz, ny, nx) with F in 1..{_MAX_FIELDS}; "
+                f"got shape {tuple(fields.shape)}"
+            )
+        return _as_field_array(fields)
+    raise ValueError(
+        "fields must be (nz, ny, nx), (F, nz, ny, nx) or a sequence of (nz, ny, nx) arrays; "
+        f"got shape {tuple(fields.shape)}"
+    )
+
+
+def _safe_norm3(a: Array, b: Array, c: Array) -> Array:
+    """`sqrt(a² + b² + c²)` with a finite (zero) derivative where the norm is 0."""
+    s = a * a + b * b + c * c
+    positive = s > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, s, 1)), 0)
+
+
+def _derivative(f: Array, axis: int, h: float) -> Array:
+    """df/dx along `axis` of a 3-D array: central differences inside, one-sided at the faces."""
+    n = f.shape[axis]
+
+    def sl(start, stop):
+        idx = [slice(None)] * f.ndim
+        idx[axis] = slice(start, stop)
+        return f[tuple(idx)]
+
+    first = (sl(1, 2) - sl(0, 1)) / h
+    last = (sl(n - 1, n) - sl(n - 2, n - 1)) / h
+    inner = (sl(2, n) - sl(0, n - 2)) / (2 * h)
+    return jnp.concatenate([first, inner, last], axis=axis)
+
+
+class Volume(eqx.Module):
+    """`F` scalar fields (F = 1, 2 or 3) on one regular grid.
+
+    Attributes:
+        fields: `Float[Array, "F nz ny nx"]`, the field values at the voxel centres.
+        spacing: static `(sx, sy, sz)`, world distance between neighbouring voxel centres.
+        origin: static `(x, y, z)`, world position of voxel `(0, 0, 0)`.
+        names: static, one name per field.
+
+    Construct with `Volume(fields, *, spacing=(1, 1, 1), origin=(0, 0, 0), names=None)`, where
+    `fields` is one `(nz, ny, nx)` array, a stacked `(F, nz, ny, nx)` array, or a sequence of
+    equal-shape `(nz, ny, nx)` arrays (NumPy or JAX). Floating values keep their dtype (in a
+    sequence, every field is cast to the dtype of the first); integer values become float32.
+    Every grid dimension must be >= 2. Concrete values must be finite (the check is skipped for
+    tracers, i.e. when a `Volume` is built inside `jit`/`vmap`). Default names are
+    `("field0", "field1", ...)`.
+
+    Invalid input raises `ValueError` naming the argument and the offending shape or value.
+    """
+
+    fields: Float[Array, "F nz ny nx"]
+    spacing: tuple[float, float, float] = eqx.field(static=True)
+    origin: tuple[float, float, float] = eqx.field(static=True)
+    names: tuple[str, ...] = eqx.field(static=True)
+
+    def __init__(
+        self,
+        fields: ArrayLike | Sequence[ArrayLike],
+        *,
+        spacing: Sequence[float] = (1.0, 1.0, 1.0),
+        origin: Sequence[float] = (0.0, 0.0, 0.0),
+        names: Sequence[str] | None = None,
+    ):
+        arr = _stack_fields(fields)
+        if any(n < 2 for n in arr.shape[1:]):
+            raise ValueError(
+                "fields: every grid dimension (nz, ny, nx) must be >= 2; "
+                f"got {tuple(arr.shape[1:])}"
+            )
+        if not _is_tracer(arr) and not bool(jnp.all(jnp.isfinite(arr))):
+            bad = int(jnp.sum(~jnp.isfinite(arr)))
+            raise ValueError(f"fields contain {bad} non-finite values (NaN or Inf)")
+        n_fields = int(arr.shape[0])
+        if names is None:
+            names = tuple(f"field{i}" for i in range(n_fields))
+        else:
+            if isinstance(names, str):
+                names = (names,)
+            names = tuple(names)
+            if len(names) != n_fields or not all(isinstance(n, str) for n in names):
+                raise ValueError(f"names must be {n_fields} strings, one per field; got {names!r}")
+            if len(set(names)) != len(names):
+                raise ValueError(f"names must be distinct; got {names!r}")
+        self.fields = arr
+        self.spacing = _triple(spacing, "spacing", positive=True)
+        self.origin = _triple(origin, "origin", positive=False)
+        self.names = names
+
+    # ----------------------------------------------------------------------------------------
+    # Geometry
+
+    @property
+    def n_fields(self) -> int:
+        """Number of fields `F`."""
+        return int(self.fields.shape[0])
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Grid shape `(nz, ny, nx)`."""
+        return tuple(int(n) for n in self.fields.shape[1:])
+
+    @property
+    def dtype(self) -> jnp.dtype:
+        """Floating dtype of the fields (and of everything computed from them)."""
+        return self.fields.dtype
+
+    @property
+    def bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """`(lower, upper)`: world `(x, y, z)` corners of the box spanned by the voxel centres.
+
+        Python floats (weakly typed, so they mix with arrays of any float dtype).
+        """
+        nz, ny, nx = self.shape
+        sx, sy, sz = self.spacing
+        ox, oy, oz = self.origin
+        return (ox, oy, oz), (ox + (nx - 1) * sx, oy + (ny - 1) * sy, oz + (nz - 1) * sz)
+
+    @property
+    def extent(self) -> tuple[float, float, float]:
+        """World size `(x, y, z)` of the box spanned by the voxel centres."""
+        lo, hi = self.bounds
+        return tuple(h - l for l, h in zip(lo, hi, strict=True))
+
+    @property
+    def center(self) -> tuple[float, float, float]:
+        """World `(x, y, z)` centre of the box spanned by the voxel centres."""
+        lo, hi = self.bounds
+        return tuple(0.5 * (l + h) for l, h in zip(lo, hi, strict=True))
+
+    @property
+    def diagonal(self) -> float:
+        """Length of the box's diagonal in world units (a natural scale for cameras)."""
+        return math.sqrt(sum(e * e for e in self.extent))
+
+    # ----------------------------------------------------------------------------------------
+    # Fields
+
+    def field_index(self, field: int | str) -> int:
+        """Index in `0..F-1` of a field given by index (negative allowed) or by name."""
+        if isinstance(field, str):
+            if field not in self.names:
+                raise ValueError(f"field {field!r} is not one of {self.names}")
+            return self.names.index(field)
+        if isinstance(field, bool) or not isinstance(field, (int, np.integer)):
+            raise ValueError(f"field must be an int index or a name; got {field!r}")
+        f = int(field)
+        if not -self.n_fields <= f < self.n_fields:
+            raise ValueError(f"field index {f} out of range for {self.n_fields} field(s)")
+        return f % self.n_fields
+
+    def value_range(self, field: int | str = 0) -> tuple[float, float]:
+        """`(min, max)` of one field as Python floats (needs concrete values, not tracers)."""
+        f = self.fields[self.field_index(field)]
+        return float(jnp.min(f)), float(jnp.max(f))
+
+    def gradient_magnitude(self, field: int | str = 0) -> Float[Array, "nz ny nx"]:
+        """`|∇f|` of one field in world units, `(nz, ny, nx)`.
+
+        Central differences inside, one-sided differences on the faces, each axis divided by its
+        own spacing. Differentiable w.r.t. the fields (zero derivative where `|∇f| = 0`).
+        """
+        f = self.fields[self.field_index(field)]
+        sx, sy, sz = self.spacing
+        gz = _derivative(f, 0, sz)
+        gy = _derivative(f, 1, sy)
+        gx = _derivative(f, 2, sx)
+        return _safe_norm3(gx, gy, gz)
+
+    def with_field(self, array: ArrayLike, *, name: str) -> Volume:
+        """A new `Volume` with `array` `(nz, ny, nx)` appended as the last field.
+
+        `array` is cast to this volume's dtype. At most 3 fields in all.
+        """
+        if self.n_fields >= _MAX_FIELDS:
+            raise ValueError(
+                f"array: a Volume holds at most {_MAX_FIELDS} fields; this one has {self.n_fields}"
+            )
+        if not hasattr(array, "dtype"):
+            array = np.asarray(array)
+        if tuple(array.shape) != self.shape:
+            raise ValueError(
+                f"array has shape {tuple(array.shape)} but the volume's grid is {self.shape}"
+            )
+        new = _as_field_array(array, self.dtype)[None]
+        return Volume(
+            jnp.concatenate([self.fields, new]),
+            spacing=self.spacing,
+            origin=self.origin,
+            names=(*self.names, name),
+        )
+
+    def with_gradient_magnitude(self, field: int | str = 0, *, name: str | None = None) -> Volume:
+        """A new `Volume` with `gradient_magnitude(field)` appended.
+
+        The default name is `"|grad NAME|"` with NAME the source field's name.
+        """
+        idx = self.field_index(field)
+        if name is None:
+            name = f"|grad {self.names[idx]}|"
+        return self.with_field(self.gradient_magnitude(idx), name=name)
+
+    def normalized(self, field: int | str, lo: float, hi: float) -> Volume:
+        """A new `Volume` with one field rescaled by `(f - lo) / (hi - lo)`.
+
+        This maps a TF domain `[lo, hi]` (DESIGN §1) onto `[0, 1]`; values outside `[lo, hi]`
+        land outside `[0, 1]` (they are not clamped here: the TF lookup clamps). For a min-max
+        rescale use `vol.normalized(field, *vol.value_range(field))`.
+        """
+        idx = self.field_index(field)
+        lo, hi = float(lo), float(hi)
+        if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
+            raise ValueError(f"lo and hi must be finite with lo < hi; got lo={lo}, hi={hi}")
+        scaled = (self.fields[idx] - lo) / (hi - lo)
+        return Volume(
+            self.fields.at[idx].set(scaled),
+            spacing=self.spacing,
+            origin=self.origin,
+            names=self.names,
+        )
+
+    def downsampled(self, factor: int) -> Volume:
+        """A new `Volume` averaged over `factor³` blocks (block mean, a box pre-filter).
+
+        Each axis is cropped to a multiple of `factor` (the trailing voxels are dropped); the
+        spacing is multiplied by `factor` and the origin moves to the centre of the first block,
+        so the world box shrinks by at most `factor` voxels per axis. `factor=1` returns `self`.
+        """
+        if isinstance(factor, bool) or not isinstance(factor, (int, np.integer)) or factor < 1:
+            raise ValueError(f"downsample factor must be an integer >= 1; got {factor!r}")
+        factor = int(factor)
+        if factor == 1:
+            return self
+        nz, ny, nx = (n // factor for n in self.shape)
+        if min(nz, ny, nx) < 2:
+            raise ValueError(
+                f"downsample factor {factor} leaves grid {(nz, ny, nx)} from {self.shape}; every "
+                "dimension must stay >= 2"
+            )
+        f = self.fields[:, : nz * factor, : ny * factor, : nx * factor]
+        f = f.reshape(self.n_fields, nz, factor, ny, factor, nx, factor).mean(axis=(2, 4, 6))
+        half = 0.5 * (factor - 1)
+        return Volume(
+            f,
+            spacing=tuple(s * factor for s in self.spacing),
+            origin=tuple(o + half * s for o, s in zip(self.origin, self.spacing, strict=True)),
+            names=self.names,
+        )
+
+    # ----------------------------------------------------------------------------------------
+    # Sampling (the reference sampler: gathers, differentiable, jit/vmap friendly)
+
+    def _check_points(self, points) -> Array:
+        if not hasattr(points, "dtype"):
+            points = np.asarray(points)
+        if points.ndim < 1 or points.shape[-1] != 3:
+            raise ValueError(f"points must have shape (..., 3) (world x, y, z); got {points.shape}")
+        return _as_field_array(points, self.dtype)
+
+    def sample(self, points: ArrayLike) -> Float[Array, "*batch F"]:
+        """Trilinear values of every field at world points `(..., 3)` (x, y, z) -> `(..., F)`.
+
+        Coordinates are clamped to the box of voxel centres first, so a point outside gets the
+        value at the nearest point of the box (use `inside` to mask). Computed in the volume's
+        dtype (points are cast to it). Differentiable w.r.t. `fields` and `points`.
+        """
+        p = self._check_points(points)
+        nz, ny, nx = self.shape
+        lower, upper = [], []
+        weights = []
+        for axis, n in ((0, nx), (1, ny), (2, nz)):
+            u = (p[..., axis] - self.origin[axis]) / self.spacing[axis]
+            u = jnp.clip(u, 0, n - 1)
+            i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 2)
+            lower.append(i0)
+            upper.append(i0 + 1)
+            weights.append(u - i0.astype(u.dtype))
+        (i0, j0, k0), (i1, j1, k1) = lower, upper
+        tx, ty, tz = (w[..., None] for w in weights)
+
+        def at(k, j, i):
+            return jnp.moveaxis(self.fields[:, k, j, i], 0, -1)
+
+        def lerp(a, b, t):
+            return (1 - t) * a + t * b
+
+        c00 = lerp(at(k0, j0, i0), at(k0, j0, i1), tx)
+        c01 = lerp(at(k0, j1, i0), at(k0, j1, i1), tx)
+        c10 = lerp(at(k1, j0, i0), at(k1, j0, i1), tx)
+        c11 = lerp(at(k1, j1, i0), at(k1, j1, i1), tx)
+        return lerp(lerp(c00, c01, ty), lerp(c10, c11, ty), tz)
+
+    def inside(self, points: ArrayLike) -> Bool[Array, "*batch"]:
+        """Mask `(...)` of world points `(..., 3)` inside the box of voxel centres (inclusive)."""
+        p = self._check_points(points)
+        lo, hi = self.bounds
+        mask = (p[..., 0] >= lo[0]) & (p[..., 0] <= hi[0])
+        for axis in (1, 2):
+            mask = mask & (p[..., axis] >= lo[axis]) & (p[..., axis] <= hi[axis])
+        return mask
