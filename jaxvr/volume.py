@@ -10,6 +10,7 @@ integer and boolean fields are converted to float32. Nothing in this module upca
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -40,16 +41,22 @@ def _float_dtype(x) -> jnp.dtype:
     raise ValueError(f"fields: dtype {dt} is not numeric")
 
 
-def _as_field_array(x, dtype=None) -> Array:
-    """`x` as a JAX array in `dtype` (default: its own float dtype, or float32 for integers)."""
+def _as_field_array(x, dtype=None):
+    """`x` in `dtype` (default: its own float dtype, or float32 for integers).
+
+    NumPy input stays NumPy (converted once, later); JAX input stays JAX.
+    """
     if not hasattr(x, "dtype"):
         x = np.asarray(x)
     target = _float_dtype(x) if dtype is None else np.dtype(dtype)
-    if np.dtype(x.dtype) == target:
-        return jnp.asarray(x)
     if isinstance(x, np.ndarray):
-        return jnp.asarray(x.astype(target))
-    return jnp.asarray(x).astype(target)
+        return x.astype(target, copy=False)
+    return x if np.dtype(x.dtype) == target else x.astype(target)
+
+
+@jax.jit
+def _count_non_finite(x: Array) -> Array:
+    return jnp.sum(~jnp.isfinite(x))
 
 
 def _triple(value, name: str, *, positive: bool) -> tuple[float, float, float]:
@@ -85,7 +92,10 @@ def _stack_fields(fields) -> Array:
                     f"{tuple(arrays[0].shape)}; all fields must share one grid"
                 )
         dtype = _float_dtype(arrays[0])
-        return jnp.stack([_as_field_array(a, dtype) for a in arrays])
+        converted = [_as_field_array(a, dtype) for a in arrays]
+        if all(isinstance(a, np.ndarray) for a in converted):
+            return np.stack(converted)
+        return jnp.stack([jnp.asarray(a) for a in converted])
     if not hasattr(fields, "dtype"):
         fields = np.asarray(fields)
     if fields.ndim == 3:
@@ -123,6 +133,44 @@ def _derivative(f: Array, axis: int, h: float) -> Array:
     last = (sl(n - 1, n) - sl(n - 2, n - 1)) / h
     inner = (sl(2, n) - sl(0, n - 2)) / (2 * h)
     return jnp.concatenate([first, inner, last], axis=axis)
+
+
+@functools.partial(jax.jit, static_argnames=("spacing",))
+def _gradient_magnitude(f: Array, spacing: tuple[float, float, float]) -> Array:
+    sx, sy, sz = spacing
+    return _safe_norm3(_derivative(f, 2, sx), _derivative(f, 1, sy), _derivative(f, 0, sz))
+
+
+@functools.partial(jax.jit, static_argnames=("origin", "spacing"))
+def _trilinear(
+    fields: Array,
+    p: Array,
+    origin: tuple[float, float, float],
+    spacing: tuple[float, float, float],
+) -> Array:
+    """Trilinear gather of `fields` `(F, nz, ny, nx)` at world points `(..., 3)` -> `(..., F)`."""
+    nz, ny, nx = fields.shape[1:]
+    lower, weights = [], []
+    for axis, n in ((0, nx), (1, ny), (2, nz)):
+        u = jnp.clip((p[..., axis] - origin[axis]) / spacing[axis], 0, n - 1)
+        i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 2)
+        lower.append(i0)
+        weights.append((u - i0.astype(u.dtype))[..., None])
+    i0, j0, k0 = lower
+    i1, j1, k1 = i0 + 1, j0 + 1, k0 + 1
+    tx, ty, tz = weights
+
+    def at(k, j, i):
+        return jnp.moveaxis(fields[:, k, j, i], 0, -1)
+
+    def lerp(a, b, t):
+        return (1 - t) * a + t * b
+
+    c00 = lerp(at(k0, j0, i0), at(k0, j0, i1), tx)
+    c01 = lerp(at(k0, j1, i0), at(k0, j1, i1), tx)
+    c10 = lerp(at(k1, j0, i0), at(k1, j0, i1), tx)
+    c11 = lerp(at(k1, j1, i0), at(k1, j1, i1), tx)
+    return lerp(lerp(c00, c01, ty), lerp(c10, c11, ty), tz)
 
 
 class Volume(eqx.Module):
@@ -164,9 +212,15 @@ class Volume(eqx.Module):
                 "fields: every grid dimension (nz, ny, nx) must be >= 2; "
                 f"got {tuple(arr.shape[1:])}"
             )
-        if not _is_tracer(arr) and not bool(jnp.all(jnp.isfinite(arr))):
-            bad = int(jnp.sum(~jnp.isfinite(arr)))
+        if isinstance(arr, np.ndarray):
+            bad = int(np.sum(~np.isfinite(arr)))
+        elif _is_tracer(arr):
+            bad = 0  # values exist only at run time: not checked
+        else:
+            bad = int(_count_non_finite(arr))
+        if bad:
             raise ValueError(f"fields contain {bad} non-finite values (NaN or Inf)")
+        arr = jnp.asarray(arr)
         n_fields = int(arr.shape[0])
         if names is None:
             names = tuple(f"field{i}" for i in range(n_fields))
@@ -256,12 +310,7 @@ class Volume(eqx.Module):
         Central differences inside, one-sided differences on the faces, each axis divided by its
         own spacing. Differentiable w.r.t. the fields (zero derivative where `|∇f| = 0`).
         """
-        f = self.fields[self.field_index(field)]
-        sx, sy, sz = self.spacing
-        gz = _derivative(f, 0, sz)
-        gy = _derivative(f, 1, sy)
-        gx = _derivative(f, 2, sx)
-        return _safe_norm3(gx, gy, gz)
+        return _gradient_magnitude(self.fields[self.field_index(field)], self.spacing)
 
     def with_field(self, array: ArrayLike, *, name: str) -> Volume:
         """A new `Volume` with `array` `(nz, ny, nx)` appended as the last field.
@@ -351,7 +400,7 @@ class Volume(eqx.Module):
             points = np.asarray(points)
         if points.ndim < 1 or points.shape[-1] != 3:
             raise ValueError(f"points must have shape (..., 3) (world x, y, z); got {points.shape}")
-        return _as_field_array(points, self.dtype)
+        return jnp.asarray(_as_field_array(points, self.dtype))
 
     def sample(self, points: ArrayLike) -> Float[Array, "*batch F"]:
         """Trilinear values of every field at world points `(..., 3)` (x, y, z) -> `(..., F)`.
@@ -360,31 +409,7 @@ class Volume(eqx.Module):
         value at the nearest point of the box (use `inside` to mask). Computed in the volume's
         dtype (points are cast to it). Differentiable w.r.t. `fields` and `points`.
         """
-        p = self._check_points(points)
-        nz, ny, nx = self.shape
-        lower, upper = [], []
-        weights = []
-        for axis, n in ((0, nx), (1, ny), (2, nz)):
-            u = (p[..., axis] - self.origin[axis]) / self.spacing[axis]
-            u = jnp.clip(u, 0, n - 1)
-            i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 2)
-            lower.append(i0)
-            upper.append(i0 + 1)
-            weights.append(u - i0.astype(u.dtype))
-        (i0, j0, k0), (i1, j1, k1) = lower, upper
-        tx, ty, tz = (w[..., None] for w in weights)
-
-        def at(k, j, i):
-            return jnp.moveaxis(self.fields[:, k, j, i], 0, -1)
-
-        def lerp(a, b, t):
-            return (1 - t) * a + t * b
-
-        c00 = lerp(at(k0, j0, i0), at(k0, j0, i1), tx)
-        c01 = lerp(at(k0, j1, i0), at(k0, j1, i1), tx)
-        c10 = lerp(at(k1, j0, i0), at(k1, j0, i1), tx)
-        c11 = lerp(at(k1, j1, i0), at(k1, j1, i1), tx)
-        return lerp(lerp(c00, c01, ty), lerp(c10, c11, ty), tz)
+        return _trilinear(self.fields, self._check_points(points), self.origin, self.spacing)
 
     def inside(self, points: ArrayLike) -> Bool[Array, "*batch"]:
         """Mask `(...)` of world points `(..., 3)` inside the box of voxel centres (inclusive)."""
