@@ -5,6 +5,7 @@ NaN in a branch that `jnp.where` discards, the input of that branch is first rep
 harmless value (the double-`where` trick), so no NaN can leak into reverse-mode gradients.
 """
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -38,3 +39,22 @@ def safe_divide(num: Float[Array, "*b"], den: Float[Array, "*b"]) -> Float[Array
     zero = den == 0
     den_safe = jnp.where(zero, jnp.ones_like(den), den)
     return jnp.where(zero, jnp.zeros_like(num), num / den_safe)
+
+
+@jax.custom_jvp
+def ratio(num: Float[Array, "*b"], den: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """`num / den` (broadcasting), whose derivative never forms `den**2`.
+
+    JAX differentiates `num / den` through `den**-2`, which overflows (float32: `den` below about
+    1e-19) even where the true derivative `(d num - (num / den) d den) / den` is small; at
+    `num = 0` the overflow turns into `0 * inf = NaN`. The rule here divides once, at every order.
+    """
+    return num / den
+
+
+@ratio.defjvp
+def _ratio_jvp(primals, tangents):
+    num, den = primals
+    d_num, d_den = tangents
+    out = ratio(num, den)
+    return out, ratio(d_num - out * d_den, den)

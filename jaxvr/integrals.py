@@ -87,10 +87,16 @@ class IntegralTable(eqx.Module):
 
     def to_bins(self, s: Float[Array, "*b F"]) -> Float[Array, "*b F"]:
         """Bin coordinates `u_f = (s_f - lo_f) / (hi_f - lo_f) * R_f` of values `s` `(..., F)`."""
-        lo = jnp.asarray([d[0] for d in self.domain], dtype=s.dtype)
-        width = jnp.asarray([d[1] - d[0] for d in self.domain], dtype=s.dtype)
-        r = jnp.asarray(self.shape, dtype=s.dtype)
-        return (s - lo) * (r / width)
+        lo = _per_field([d[0] for d in self.domain], s)
+        scale = _per_field(
+            [r / (d[1] - d[0]) for d, r in zip(self.domain, self.shape, strict=True)], s
+        )
+        return (s - lo) * scale
+
+
+def _per_field(values, like: Array) -> Array:
+    """Per-field constants `(F,)` shaped `(1, ..., 1, F)` to broadcast against `like` `(..., F)`."""
+    return jnp.asarray(values, dtype=like.dtype).reshape((1,) * (like.ndim - 1) + (-1,))
 
 
 def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
@@ -151,6 +157,7 @@ def _inclusion_exclusion(corner_value, lo, hi, f: int):
     return out
 
 
+@eqx.filter_jit
 def box_integral(
     tf, s_lo: Float[Array, "*b F"], s_hi: Float[Array, "*b F"], *, lookup: str = "linear"
 ) -> Float[Array, "*b 4"]:
@@ -181,7 +188,7 @@ def box_integral(
 
 
 def _snap(table: IntegralTable, u):
-    r = jnp.asarray(table.shape, dtype=u.dtype)
+    r = _per_field(table.shape, u)
     return jnp.round(jnp.clip(u, 0, r))
 
 
@@ -192,6 +199,7 @@ def _check_points(table: IntegralTable, s, name: str):
         )
 
 
+@eqx.filter_jit
 def box_mean(
     tf,
     s_lo: Float[Array, "*b F"],
@@ -226,7 +234,7 @@ def box_mean(
 
 def _box_mean_nearest(table: IntegralTable, ulo, uhi, min_texel: bool):
     f = table.ndim
-    r = jnp.asarray(table.shape, dtype=ulo.dtype)
+    r = _per_field(table.shape, ulo)
     lo, hi = _snap(table, ulo), _snap(table, uhi)
     if min_texel:
         lo = jnp.minimum(lo, r - 1)

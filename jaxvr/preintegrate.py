@@ -22,10 +22,11 @@ Surfaceness (paper Eq. 9-10) scales the optical depth `d * mean tau` by
 `Surfaceness.extinction_scale`; the colour uses the same `alpha`, nothing else changes.
 """
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._numerics import attenuated_length, opacity_from_depth
+from ._numerics import attenuated_length, opacity_from_depth, ratio
 from .integrals import LOOKUPS, IntegralTable, _as_table, _check_points, box_mean
 from .tf.surfaceness import Surfaceness
 
@@ -52,7 +53,8 @@ def _optical_scale(d, s_mid, surfaceness, gradient, dtype):
     gradient = jnp.asarray(gradient, dtype=dtype)
     if gradient.shape[-1:] != s_mid.shape[-1:]:
         raise ValueError(
-            f"gradient must have the {s_mid.shape[-1]} fields in its last axis, got {gradient.shape}"
+            f"gradient must have the {s_mid.shape[-1]} fields in its last axis, "
+            f"got {gradient.shape}"
         )
     if surfaceness.ndim != s_mid.shape[-1]:
         raise ValueError(
@@ -80,10 +82,11 @@ def colour_from_means(
     else:
         # Eq. 8 / Eq. 12 with the robust denominator. mean tau >= 0, so the denominator is
         # >= eps_abs > 0 and neither value nor gradient can be NaN.
-        rgb = alpha[..., None] * mk / (mt + eps_abs)[..., None]
+        rgb = ratio(alpha[..., None] * mk, (mt + eps_abs)[..., None])
     return rgb, alpha
 
 
+@eqx.filter_jit
 def preintegrate_box(
     tf,
     s_min: Float[Array, "*b F"],
@@ -117,6 +120,7 @@ def preintegrate_box(
     return colour_from_means(mean, d_eff, formula=formula, eps_abs=eps_abs)
 
 
+@eqx.filter_jit
 def preintegrate(
     tf,
     s_front: Float[Array, "*b F"],
@@ -168,6 +172,7 @@ def preintegrate(
     return exact_segment(table, s_front, s_back, d_eff)
 
 
+@eqx.filter_jit
 def exact_segment(
     tf,
     s_front: Float[Array, "*b F"],
@@ -189,7 +194,7 @@ def exact_segment(
     for a, r in enumerate(table.shape):
         if r < 2:
             continue
-        k = jnp.arange(1, r, dtype=ua.dtype)
+        k = jnp.arange(1, r, dtype=ua.dtype).reshape((1,) * (ua.ndim - 1) + (-1,))
         moving = du[..., a] != 0
         den = jnp.where(moving, du[..., a], jnp.ones_like(du[..., a]))
         w = (k - ua[..., a, None]) / den[..., None]

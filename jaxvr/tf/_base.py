@@ -87,7 +87,9 @@ class TFTable(eqx.Module):
                 f"got {self.tau_c.shape}"
             )
         if len(self.domain) != self.tau.ndim:
-            raise ValueError(f"domain has {len(self.domain)} pairs but tau has {self.tau.ndim} axes")
+            raise ValueError(
+                f"domain has {len(self.domain)} pairs but tau has {self.tau.ndim} axes"
+            )
 
     @property
     def ndim(self) -> int:

@@ -65,7 +65,9 @@ class GaussianMixture(AbstractTF):
         if cov.shape == (k, f):
             cov = np.einsum("ki,ij->kij", cov**2, np.eye(f))
         if cov.shape != (k, f, f):
-            raise ValueError(f"covariances must have shape {(k, f, f)} or {(k, f)}, got {cov.shape}")
+            raise ValueError(
+                f"covariances must have shape {(k, f, f)} or {(k, f)}, got {cov.shape}"
+            )
         try:
             chol = np.linalg.cholesky(cov)
         except np.linalg.LinAlgError as err:

@@ -75,5 +75,5 @@ class Surfaceness(eqx.Module):
         """The factor on the optical depth, paper Eq. 10, one factor per field multiplied:
         `prod_f (1 - chi_f(s_mid_f) * (1 - |grad s_f| / g0_f))`. Always >= 0 for chi in [0, 1]."""
         chi = self.chi(s_mid)
-        g0 = jnp.asarray(self.g0, dtype=grad_mag.dtype)
+        g0 = jnp.asarray(self.g0, dtype=grad_mag.dtype).reshape((1,) * (grad_mag.ndim - 1) + (-1,))
         return jnp.prod(1.0 - chi * (1.0 - grad_mag / g0), axis=-1)
