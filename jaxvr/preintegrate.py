@@ -195,10 +195,13 @@ def exact_segment(
         if r < 2:
             continue
         k = jnp.arange(1, r, dtype=ua.dtype).reshape((1,) * (ua.ndim - 1) + (-1,))
-        moving = du[..., a] != 0
-        den = jnp.where(moving, du[..., a], jnp.ones_like(du[..., a]))
-        w = (k - ua[..., a, None]) / den[..., None]
-        valid = moving[..., None] & (w > 0) & (w < 1)
+        num, dua = k - ua[..., a, None], du[..., a, None]
+        # The cut w = num / dua lies in (0, 1) iff num and dua share a sign and |num| < |dua|.
+        # Decide that without dividing and divide only there: for a tiny non-zero dua, num / dua
+        # and its derivative (~ dua**-2) overflow, and the discarded branch's 0 * inf is a NaN
+        # in the gradient. A valid cut has |dua| > |num| >= one ulp of k, so it cannot overflow.
+        valid = (num != 0) & ((num > 0) == (dua > 0)) & (jnp.abs(num) < jnp.abs(dua))
+        w = num / jnp.where(valid, dua, jnp.ones_like(dua))
         cuts.append(jnp.where(valid, w, jnp.ones_like(w)))
     batch = ua.shape[:-1]
     zero = jnp.zeros((*batch, 1), ua.dtype)
