@@ -103,18 +103,19 @@ class GaussianMixture(AbstractTF):
         f = self.ndim
         eye = jnp.eye(f, dtype=self.raw_scale_tril.dtype)
         diag = positive(jnp.diagonal(self.raw_scale_tril, axis1=1, axis2=2), self.parameterization)
-        return jnp.tril(self.raw_scale_tril, -1) + diag[:, :, None] * eye
+        return jnp.tril(self.raw_scale_tril, -1) + diag[:, :, None] * eye[None]
 
     def evaluate(self, x: Float[Array, "*b F"]) -> tuple[Float[Array, "*b"], Float[Array, "*b 3"]]:
         """`(tau, tau_c)` of the continuous mixture at points `x` `(..., F)`."""
         l = self.scale_tril()
-        diff = x[..., None, :] - self.means  # (..., K, F)
+        means = self.means.reshape((1,) * (x.ndim - 1) + self.means.shape)
+        diff = x[..., None, :] - means  # (..., K, F)
         lb = jnp.broadcast_to(l, (*diff.shape[:-1], self.ndim, self.ndim))
         z = jax.scipy.linalg.solve_triangular(lb, diff[..., None], lower=True)[..., 0]
         g = jnp.exp(-0.5 * jnp.sum(z * z, axis=-1))  # (..., K)
         a = positive(self.raw_amplitude, self.parameterization)
         c = unit_interval(self.raw_color, self.parameterization)
-        w = g * a
+        w = g * a.reshape((1,) * (g.ndim - 1) + a.shape)
         return jnp.sum(w, axis=-1), w @ c
 
     def table(self) -> TFTable:
@@ -134,7 +135,8 @@ class GaussianMixture(AbstractTF):
         f = self.ndim
         width = min(h - l for l, h in self.domain)
         eye = jnp.eye(f, dtype=self.raw_scale_tril.dtype)
-        lo_l = jnp.where(eye > 0, 1e-6 * width, -jnp.inf) * jnp.ones_like(self.raw_scale_tril)
+        diag_lo = jnp.where(eye > 0, 1e-6 * width, -jnp.inf)
+        lo_l = jnp.broadcast_to(diag_lo, self.raw_scale_tril.shape)
         lo = eqx.tree_at(lambda m: (m.raw_scale_tril, m.raw_amplitude, m.raw_color), lo,
                          (lo_l, jnp.zeros_like(self.raw_amplitude), jnp.zeros_like(self.raw_color)))
         hi = eqx.tree_at(lambda m: m.raw_color, hi, jnp.ones_like(self.raw_color))

@@ -32,7 +32,7 @@ class Grid(AbstractTF):
     raw_tau: Float[Array, "*bins"]
     raw_color: Float[Array, "*bins 3"]
     domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
-    parameterization: str = eqx.field(static=True, default="softplus")
+    parameterization: str = eqx.field(static=True, default="softplus", kw_only=True)
 
     def __check_init__(self):
         check_parameterization(self.parameterization)
@@ -82,7 +82,7 @@ class Grid(AbstractTF):
             raw_color = jnp.asarray(logit(np.clip(c.astype(np.float64), 1e-6, 1 - 1e-6)), tau.dtype)
         else:
             raw_tau, raw_color = tau, color
-        return cls(raw_tau, raw_color, dom, parameterization)
+        return cls(raw_tau, raw_color, dom, parameterization=parameterization)
 
     @classmethod
     def constant(
@@ -117,8 +117,9 @@ class Grid(AbstractTF):
         if self.parameterization == "softplus":
             return (full_like_tree(self, lambda x: jnp.full_like(x, -jnp.inf)),
                     full_like_tree(self, lambda x: jnp.full_like(x, jnp.inf)))
+        p = self.parameterization
         lower = Grid(jnp.zeros_like(self.raw_tau), jnp.zeros_like(self.raw_color), self.domain,
-                     self.parameterization)
+                     parameterization=p)
         upper = Grid(jnp.full_like(self.raw_tau, jnp.inf), jnp.ones_like(self.raw_color),
-                     self.domain, self.parameterization)
+                     self.domain, parameterization=p)
         return lower, upper
