@@ -3,11 +3,14 @@
 The public API is this flat namespace; see the README for a tour.
 """
 
+from . import datasets, io
+from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 from .integrals import (
     IntegralTable,
     box_integral,
     box_mean,
     integral_table,
+    point_value,
     prefix_sum,
     summed_area_table,
 )
@@ -18,13 +21,30 @@ from .preintegrate import (
     preintegrate,
     preintegrate_box,
 )
+from .reference import render_reference
+from .render import METHODS, Phong, render, slice_depths
 from .tf import AbstractTF, GaussianMixture, Grid, PiecewiseLinear, Surfaceness, TFTable
+from .volume import Volume
 
 __version__ = "0.1.0"
 
 __all__ = [
     "FORMULAS",
+    "METHODS",
     "AbstractTF",
+    "Camera",
+    "Phong",
+    "Volume",
+    "camera_at",
+    "datasets",
+    "io",
+    "look_at",
+    "orbit",
+    "point_value",
+    "render",
+    "render_reference",
+    "slice_depths",
+    "stack_cameras",
     "GaussianMixture",
     "Grid",
     "IntegralTable",

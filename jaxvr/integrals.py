@@ -310,3 +310,39 @@ def _box_mean_linear(table: IntegralTable, ulo, uhi):
             val = val + sign * _gather(arr, ix)
         out = out + w[..., None] * val
     return out
+
+
+def point_value(
+    tf, s: Float[Array, "*b F"], *, interpolation: str = "nearest"
+) -> Float[Array, "*b 4"]:
+    """`(tau, tau*c)` of the TF at values `s` `(..., F)` -> `(..., 4)`: the bin's value
+    (`"nearest"`, the piecewise-constant TF itself) or multilinear interpolation between bin
+    centres (`"linear"`, post-classification with a filtered lookup table). Clamped outside the
+    domain."""
+    table = _as_table(tf)
+    _check_points(table, s, "s")
+    u = table.to_bins(s)
+    if interpolation == "nearest":
+        idx = [jnp.clip(jnp.floor(u[..., a]), 0, r - 1).astype(jnp.int32)
+               for a, r in enumerate(table.shape)]
+        return _gather(table.table, idx)
+    if interpolation != "linear":
+        raise ValueError(f"interpolation must be 'nearest' or 'linear', got {interpolation!r}")
+    # bin centres sit at u = i + 1/2: interpolate the bin table at u - 1/2 (clamped at the ends)
+    centred = u - 0.5
+    f = table.ndim
+    i0, t = [], []
+    for a, r in enumerate(table.shape):
+        ua = jnp.clip(centred[..., a], 0, r - 1)
+        fl = jnp.clip(jnp.floor(ua), 0, max(r - 2, 0))
+        i0.append(fl.astype(jnp.int32))
+        t.append(ua - fl)
+    out = 0.0
+    for corner in itertools.product((0, 1), repeat=f):
+        w = 1.0
+        idx = []
+        for a, c in enumerate(corner):
+            w = w * (t[a] if c else 1.0 - t[a])
+            idx.append(jnp.minimum(i0[a] + c, table.shape[a] - 1))
+        out = out + w[..., None] * _gather(table.table, idx)
+    return out

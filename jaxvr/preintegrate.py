@@ -178,6 +178,8 @@ def exact_segment(
     s_front: Float[Array, "*b F"],
     s_back: Float[Array, "*b F"],
     d: Float[Array, "*b"],
+    *,
+    max_cuts: int | None = None,
 ) -> tuple[Float[Array, "*b 3"], Float[Array, "*b"]]:
     """Paper Eq. 1-2 in closed form for the piecewise-constant TF (values clamped to the domain).
 
@@ -186,6 +188,11 @@ def exact_segment(
     piece of length `l_j` with constant `tau_j`, `tau_j c_j` and optical depth `x_j = d tau_j l_j`
     the emission is `tau_j c_j d l_j phi(x_j)` (`phi(x) = (1 - e^-x) / x`), attenuated by
     `exp(-sum_{i<j} x_i)`. Returns `(rgb (..., 3), alpha (...))`.
+
+    `max_cuts` (static): consider only the first `max_cuts` boundaries above the lower end on
+    each axis instead of all `R_f - 1` (much cheaper for short segments). The result is exact
+    only if no segment crosses more than `max_cuts` boundaries on any axis: the caller
+    guarantees that (the reference renderer bounds it from the data's largest gradient).
     """
     table = _as_table(tf)
     ua, ub = table.to_bins(s_front), table.to_bins(s_back)
@@ -194,13 +201,20 @@ def exact_segment(
     for a, r in enumerate(table.shape):
         if r < 2:
             continue
-        k = jnp.arange(1, r, dtype=ua.dtype).reshape((1,) * (ua.ndim - 1) + (-1,))
+        if max_cuts is None or max_cuts >= r - 1:
+            k = jnp.arange(1, r, dtype=ua.dtype).reshape((1,) * (ua.ndim - 1) + (-1,))
+            interior = True
+        else:
+            base = jnp.floor(jnp.minimum(ua[..., a], ub[..., a]))[..., None]
+            k = base + 1 + jnp.arange(max_cuts, dtype=ua.dtype).reshape(
+                (1,) * (ua.ndim - 1) + (-1,))
+            interior = (k >= 1) & (k <= r - 1)
         num, dua = k - ua[..., a, None], du[..., a, None]
         # The cut w = num / dua lies in (0, 1) iff num and dua share a sign and |num| < |dua|.
         # Decide that without dividing and divide only there: for a tiny non-zero dua, num / dua
         # and its derivative (~ dua**-2) overflow, and the discarded branch's 0 * inf is a NaN
         # in the gradient. A valid cut has |dua| > |num| >= one ulp of k, so it cannot overflow.
-        valid = (num != 0) & ((num > 0) == (dua > 0)) & (jnp.abs(num) < jnp.abs(dua))
+        valid = (num != 0) & ((num > 0) == (dua > 0)) & (jnp.abs(num) < jnp.abs(dua)) & interior
         w = num / jnp.where(valid, dua, jnp.ones_like(dua))
         cuts.append(jnp.where(valid, w, jnp.ones_like(w)))
     batch = ua.shape[:-1]

@@ -1,0 +1,183 @@
+"""Cameras: orthographic and perspective, look-at, orbits of views on a sphere.
+
+Conventions. A camera looks along `forward`; `right` and `up` span the image plane; pixel
+`(row, col)` has row 0 at the top. A point on the ray through image-plane coordinates `(u, v)`
+at depth `z` (distance along `forward`) is `origin(u, v) + z * direction(u, v)`:
+
+- orthographic: `origin = eye + u right + v up`, `direction = forward`, `(u, v)` in world units;
+- perspective: `origin = eye`, `direction = forward + u right + v up`, `(u, v)` on the plane at
+  depth 1 (so `|direction| >= 1` and planes of constant `z` are view-aligned slices).
+
+Pixel centres sit at `u = (col + 1/2 - W/2) p`, `v = (H/2 - row - 1/2) p`, pixel corners at
+`u = (col - W/2) p`, `v = (H/2 - row) p`, with `p` the pixel size (`width / W` orthographic,
+`2 tan(fov_y / 2) / H` perspective).
+"""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+PROJECTIONS = ("orthographic", "perspective")
+
+
+class Camera(eqx.Module):
+    """A pinhole (perspective) or orthographic camera with an `image_size` `(H, W)` image.
+
+    Arrays (so a batch of cameras can be `vmap`-ed): `eye` `(3,)`, `forward`, `right`, `up` `(3,)`
+    orthonormal, `pixel_size` `()` (world units orthographic, tangent units perspective).
+    Static: `image_size`, `projection`. Build with `look_at`.
+    """
+
+    eye: Float[Array, "3"]
+    forward: Float[Array, "3"]
+    right: Float[Array, "3"]
+    up: Float[Array, "3"]
+    pixel_size: Float[Array, ""]
+    image_size: tuple[int, int] = eqx.field(static=True)
+    projection: str = eqx.field(static=True)
+
+    @property
+    def height(self) -> int:
+        """Image height H in pixels."""
+        return self.image_size[0]
+
+    @property
+    def width(self) -> int:
+        """Image width W in pixels."""
+        return self.image_size[1]
+
+    def plane_coords(self, *, corners: bool) -> tuple[Float[Array, "h w"], Float[Array, "h w"]]:
+        """Image-plane `(u, v)`, each `(H, W)` at pixel centres or `(H + 1, W + 1)` at corners."""
+        h, w = self.image_size
+        dt = self.eye.dtype
+        if corners:
+            cols = jnp.arange(w + 1, dtype=dt) - w / 2
+            rows = h / 2 - jnp.arange(h + 1, dtype=dt)
+        else:
+            cols = jnp.arange(w, dtype=dt) + 0.5 - w / 2
+            rows = h / 2 - 0.5 - jnp.arange(h, dtype=dt)
+        u = cols[None, :] * self.pixel_size
+        v = rows[:, None] * self.pixel_size
+        return jnp.broadcast_to(u, (rows.shape[0], cols.shape[0])), \
+            jnp.broadcast_to(v, (rows.shape[0], cols.shape[0]))
+
+    def rays(self, *, corners: bool = False) -> tuple[Float[Array, "h w 3"], Float[Array, "h w 3"]]:
+        """`(origin, direction)` `(h, w, 3)` of the rays through pixel centres (`(H, W)`) or
+        pixel corners (`(H + 1, W + 1)`); the point at depth `z` is `origin + z direction`."""
+        u, v = self.plane_coords(corners=corners)
+        offset = u[..., None] * self.right[None, None] + v[..., None] * self.up[None, None]
+        if self.projection == "orthographic":
+            origin = self.eye[None, None] + offset
+            direction = jnp.broadcast_to(self.forward[None, None], offset.shape)
+        else:
+            origin = jnp.broadcast_to(self.eye[None, None], offset.shape)
+            direction = self.forward[None, None] + offset
+        return origin, direction
+
+
+def _unit(v, name):
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v)
+    if v.shape != (3,) or not np.isfinite(n) or n == 0:
+        raise ValueError(f"{name} must be a non-zero finite 3-vector, got {v!r}")
+    return v / n
+
+
+def look_at(
+    eye,
+    target,
+    *,
+    up=(0.0, 0.0, 1.0),
+    image_size=(256, 256),
+    projection: str = "orthographic",
+    width: float | None = None,
+    fov_y: float = 30.0,
+    dtype=jnp.float32,
+) -> Camera:
+    """A camera at `eye` `(3,)` looking at `target` `(3,)`.
+
+    `up` `(3,)` is the approximate up direction (replaced by another axis if parallel to the view
+    direction). `image_size` `(H, W)`. Orthographic: `width` is the world width of the image
+    (default: the distance from eye to target). Perspective: `fov_y` the vertical field of view
+    in degrees.
+    """
+    if projection not in PROJECTIONS:
+        raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
+    try:
+        h, w = (int(x) for x in image_size)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"image_size must be (H, W), got {image_size!r}") from err
+    if h < 1 or w < 1:
+        raise ValueError(f"image_size must be at least (1, 1), got {(h, w)}")
+    eye64 = np.asarray(eye, np.float64)
+    fwd = _unit(np.asarray(target, np.float64) - eye64, "target - eye")
+    up_v = _unit(up, "up")
+    if abs(float(fwd @ up_v)) > 1 - 1e-6:
+        up_v = np.array([0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    right = np.cross(fwd, up_v)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, fwd)
+    if projection == "orthographic":
+        wid = float(np.linalg.norm(np.asarray(target, np.float64) - eye64)) if width is None \
+            else float(width)
+        if not wid > 0:
+            raise ValueError(f"width must be > 0, got {width}")
+        pixel = wid / w
+    else:
+        if not 0 < fov_y < 180:
+            raise ValueError(f"fov_y must be in (0, 180) degrees, got {fov_y}")
+        pixel = 2 * np.tan(np.radians(fov_y) / 2) / h
+    arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    return Camera(arr(eye64), arr(fwd), arr(right), arr(true_up), arr(pixel), (h, w), projection)
+
+
+def orbit(
+    n: int,
+    *,
+    center=(0.0, 0.0, 0.0),
+    radius: float = 3.0,
+    up=(0.0, 0.0, 1.0),
+    image_size=(256, 256),
+    projection: str = "orthographic",
+    width: float | None = None,
+    fov_y: float = 30.0,
+    dtype=jnp.float32,
+) -> Camera:
+    """`n` cameras on a sphere of `radius` around `center`, looking at it, placed on a Fibonacci
+    lattice (near-uniform). Returns one batched `Camera` whose arrays have a leading axis `(n,)`
+    (map over it with `jax.vmap`); `camera_at(cams, i)` takes one out."""
+    if int(n) < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    n = int(n)
+    c = np.asarray(center, np.float64)
+    golden = np.pi * (3.0 - np.sqrt(5.0))
+    cams = []
+    for i in range(n):
+        zc = 1 - 2 * (i + 0.5) / n
+        r = np.sqrt(1 - zc * zc)
+        phi = golden * i
+        d = np.array([r * np.cos(phi), r * np.sin(phi), zc])
+        cams.append(look_at(c + radius * d, c, up=up, image_size=image_size,
+                            projection=projection, width=width, fov_y=fov_y, dtype=dtype))
+    return stack_cameras(cams)
+
+
+def stack_cameras(cameras) -> Camera:
+    """Stack cameras of one `image_size` and `projection` into a batched `Camera` `(n, ...)`."""
+    cams = list(cameras)
+    if not cams:
+        raise ValueError("cameras must not be empty")
+    first = cams[0]
+    for c in cams:
+        if c.image_size != first.image_size or c.projection != first.projection:
+            raise ValueError("cameras must share image_size and projection to be stacked")
+    return Camera(*(jnp.stack([getattr(c, f) for c in cams])
+                    for f in ("eye", "forward", "right", "up", "pixel_size")),
+                  first.image_size, first.projection)
+
+
+def camera_at(cameras: Camera, i: int) -> Camera:
+    """Camera `i` of a batched `Camera` (leading axis `(n,)`)."""
+    return Camera(cameras.eye[i], cameras.forward[i], cameras.right[i], cameras.up[i],
+                  cameras.pixel_size[i], cameras.image_size, cameras.projection)

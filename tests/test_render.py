@@ -1,0 +1,336 @@
+"""The slice renderer and the float64 reference renderer."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxvr
+from jaxvr import datasets
+from jaxvr.camera import look_at, orbit, stack_cameras
+from jaxvr.reference import render_reference
+from jaxvr.render import _TRACES, render
+
+from .helpers import assert_close, assert_finite, fd_jvp
+
+F64 = jnp.float64
+
+
+def step_tf(n_bins=32, threshold=0.6, tau=8.0, dtype=F64):
+    t = np.where((np.arange(n_bins) + 0.5) / n_bins > threshold, tau, 0.0)
+    c = np.stack([np.linspace(0.2, 1, n_bins), np.full(n_bins, 0.5), np.linspace(1, 0.2, n_bins)],
+                 -1)
+    return jaxvr.Grid.from_table(jnp.asarray(t, dtype), jnp.asarray(c, dtype), domain=[(0, 1)],
+                                 parameterization="bounded")
+
+
+def rmse(a, b):
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+
+
+# ------------------------------------------------------------------------------------------
+# Closed form: a volume constant in x and y, seen orthographically along z
+
+
+def layered_volume(dtype=F64):
+    nz = 9
+    zs = np.linspace(0.0, 1.0, nz)
+    vals = np.array([0.1, 0.5, 0.9, 0.3, 0.7, 0.2, 0.95, 0.4, 0.6])
+    field = np.broadcast_to(vals[:, None, None], (nz, 4, 4)).astype(np.float64)
+    h = zs[1] - zs[0]
+    vol = jaxvr.Volume(jnp.asarray(field, dtype), spacing=(0.5, 0.5, h), origin=(0, 0, 0))
+    return vol, vals, h
+
+
+def test_layered_volume_matches_closed_form():
+    vol, vals, h = layered_volume()
+    rng = np.random.default_rng(0)
+    tau = rng.uniform(0, 6, 12) * (rng.uniform(size=12) > 0.2)
+    col = rng.uniform(0, 1, (12, 3))
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(col), domain=[(0, 1)],
+                               parameterization="bounded")
+    # the exact integral along z through the core: composite exact segments voxel by voxel
+    rgb, alpha = jaxvr.exact_segment(tf.table(), jnp.asarray(vals[:-1, None]),
+                                     jnp.asarray(vals[1:, None]), jnp.full(8, h))
+    c, a = np.zeros(3), 0.0
+    for k in range(8):  # front (z = 1, the camera side) to back
+        kk = 7 - k
+        c = c + (1 - a) * np.asarray(rgb[kk])
+        a = a + (1 - a) * float(alpha[kk])
+    # exact_segment runs front->back from s_front=vals[k] to vals[k+1]: the camera at z > 1
+    # looking down sees layer 7 first, traversed from vals[8] to vals[7]
+    rgb_b, alpha_b = jaxvr.exact_segment(tf.table(), jnp.asarray(vals[1:, None]),
+                                         jnp.asarray(vals[:-1, None]), jnp.full(8, h))
+    c, a = np.zeros(3), 0.0
+    for kk in range(7, -1, -1):
+        c = c + (1 - a) * np.asarray(rgb_b[kk])
+        a = a + (1 - a) * float(alpha_b[kk])
+    expect = np.concatenate([c, [a]])
+    cam = look_at((0.75, 0.75, 3.0), (0.75, 0.75, 0.0), up=(0, 1, 0), image_size=(4, 4),
+                  width=1.0, dtype=F64)
+    ref = render_reference(vol, tf, cam, subpixels=1, step=h / 8)
+    assert_close(ref, np.broadcast_to(expect, ref.shape), atol=1e-9, what="reference")
+    img = render(jaxvr.Volume(vol.fields.astype(jnp.float32), spacing=vol.spacing),
+                 jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32),
+                                       jnp.asarray(col, jnp.float32), domain=[(0, 1)],
+                                       parameterization="bounded"),
+                 look_at((0.75, 0.75, 3.0), (0.75, 0.75, 0.0), up=(0, 1, 0), image_size=(4, 4),
+                         width=1.0),
+                 method="segment", formula="exact",
+                 depths=jnp.asarray(3.0 - np.linspace(1.0, 0.0, 9), jnp.float32))
+    assert img.dtype == jnp.float32
+    assert_close(img, np.broadcast_to(expect, img.shape), atol=1e-5, what="segment/exact")
+
+
+def test_reference_converges_in_step_and_subpixels():
+    vol = datasets.marschner_lobb(17, dtype=F64)
+    tf = step_tf(24, 0.55, 6.0)
+    cam = look_at((2.5, 1.5, 1.0), (0, 0, 0), image_size=(10, 10), width=2.8, dtype=F64)
+    h = 2.0 / 16
+    coarse = render_reference(vol, tf, cam, subpixels=4, step=h / 32)
+    fine_step = render_reference(vol, tf, cam, subpixels=4, step=h / 64)
+    assert np.max(np.abs(fine_step - coarse)) < 1e-4
+    # sub-pixel rays: RMS change per doubling of S shrinks ~4x (second order); at silhouettes
+    # only first order (see reference.py for the measured figures)
+    s4 = render_reference(vol, tf, cam, subpixels=4, step=h / 16)
+    s8 = render_reference(vol, tf, cam, subpixels=8, step=h / 16)
+    s16 = render_reference(vol, tf, cam, subpixels=16, step=h / 16)
+    assert rmse(s16, s8) < 1e-3
+    assert rmse(s16, s8) < rmse(s8, s4) / 2.5
+
+
+# ------------------------------------------------------------------------------------------
+# Convergence of the three methods as slices are added
+
+
+@pytest.fixture(scope="module")
+def ml_scene():
+    vol = datasets.marschner_lobb(24, dtype=F64)
+    tf = step_tf(32, 0.6, 10.0)
+    cam = look_at((2.5, 1.6, 1.2), (0, 0, 0), image_size=(20, 20), width=2.8, dtype=F64)
+    ref1 = render_reference(vol, tf, cam, subpixels=1, step=2.0 / 23 / 4)
+    return vol, tf, cam, ref1
+
+
+@pytest.mark.parametrize(("method", "formula"),
+                         [("post", "kraus"), ("segment", "kraus"), ("segment", "engel"),
+                          ("segment", "exact")])
+def test_ray_methods_converge_to_point_sampled_reference(ml_scene, method, formula):
+    vol, tf, cam, ref = ml_scene
+    ns = [12, 24, 48, 96]
+    errs = [rmse(render(vol, tf, cam, method=method, formula=formula, n_slices=n), ref)
+            for n in ns]
+    order = -np.polyfit(np.log(ns), np.log(errs), 1)[0]
+    print(f"{method}/{formula}: errors {errs}, order {order:.2f}")
+    assert errs[-1] < errs[0] / 3
+    assert order > 0.6
+
+
+def test_frustum_error_shrinks_with_slices_and_resolution():
+    """The frustum's box covers the pixel footprint, so against an area-averaged reference it
+    converges in slices down to an image-space floor that shrinks with the pixel size."""
+    vol = datasets.marschner_lobb(24, dtype=F64)
+    tf = step_tf(32, 0.6, 10.0)
+    out = {}
+    for res in (12, 24):
+        cam = look_at((2.5, 1.6, 1.2), (0, 0, 0), image_size=(res, res), width=2.8, dtype=F64)
+        ref = render_reference(vol, tf, cam, subpixels=4, step=2.0 / 23 / 4)
+        out[res] = [rmse(render(vol, tf, cam, method="frustum", n_slices=n), ref)
+                    for n in (12, 48)]
+    print("frustum errors (res: [12 slices, 48 slices])", out)
+    assert out[12][1] < out[12][0] and out[24][1] < out[24][0]
+    assert out[24][1] < out[12][1]
+
+
+# ------------------------------------------------------------------------------------------
+# Thin curves (paper Fig. 5): a point-like 2-D peak draws a circle
+
+
+def thin_curve_scene(dtype=jnp.float32):
+    vol = datasets.two_field_circles(25, dtype=dtype)
+    r = 40
+    tau = np.zeros((r, r))
+    dom = [(0.0, 1.8), (-1.0, 1.0)]
+    tau[int(0.8 / 1.8 * r), int((0.3 + 1) / 2 * r)] = 300.0
+    col = np.zeros((r, r, 3))
+    col[..., 2] = 1.0
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, dtype), jnp.asarray(col, dtype), domain=dom,
+                               parameterization="bounded")
+    cam = look_at((3, -2, 2.5), (0, 0, 0), image_size=(40, 40), width=2.4, dtype=dtype)
+    return vol, tf, cam
+
+
+def test_frustum_covers_thin_curves():
+    vol, tf, cam = thin_curve_scene()
+    ref = render_reference(vol, tf, cam, subpixels=3)
+    curve = ref[..., 3] > 0.05
+    assert curve.sum() > 50
+    cover = {}
+    for m in ("post", "segment", "frustum"):
+        img = np.asarray(render(vol, tf, cam, method=m, n_slices=40))
+        cover[m] = float(((img[..., 3] > 0.05) & curve).sum() / curve.sum())
+    print("coverage of the reference's curve pixels:", cover)
+    assert cover["frustum"] >= 0.95
+
+
+# ------------------------------------------------------------------------------------------
+# Gradients, batching, retracing
+
+
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+@pytest.mark.parametrize("ndim", [1, 2])
+def test_loss_gradient_matches_finite_differences(method, ndim):
+    vol = datasets.default_scene(n=10)
+    vol = jaxvr.Volume(vol.fields[:ndim].astype(F64), spacing=vol.spacing, origin=vol.origin)
+    lo, hi = vol.value_range(0), vol.value_range(1) if ndim == 2 else None
+    dom = [(lo[0], lo[1])] + ([(hi[0], hi[1] * 1.01)] if ndim == 2 else [])
+    shape = (12,) if ndim == 1 else (8, 6)
+    rng = np.random.default_rng(1)
+    tf = jaxvr.Grid.from_table(jnp.asarray(rng.uniform(0.5, 4, shape)),
+                               jnp.asarray(rng.uniform(0.1, 0.9, (*shape, 3))), domain=dom)
+    cam = look_at((2.0, 1.3, 1.1), (0, 0, 0), image_size=(6, 6), width=2.6, dtype=F64)
+    target = jnp.asarray(rng.uniform(0, 0.5, (6, 6, 4)))
+
+    def loss(raw_tau):
+        t = jax.tree_util.tree_map(lambda x: x, tf)
+        t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
+        img = render(vol, t, cam, method=method, n_slices=8)
+        return jnp.sum((img - target) ** 2)
+
+    v = jnp.asarray(rng.normal(size=shape))
+    _, jvp = jax.jvp(loss, (tf.raw_tau,), (v,))
+    fd = fd_jvp(loss, tf.raw_tau, v, rel_step=1e-6)
+    g = jax.grad(loss)(tf.raw_tau)
+    assert_close(jnp.sum(g * v), jvp, rtol=1e-9)
+    assert_close(jvp, fd, rtol=1e-5, atol=1e-10)
+
+
+def test_gradient_wrt_volume_values_is_finite_and_matches_fd():
+    vol = jaxvr.Volume(datasets.marschner_lobb(8, dtype=F64).fields, spacing=(2 / 7,) * 3,
+                       origin=(-1, -1, -1))
+    tf = step_tf(16, 0.5, 3.0)
+    tf = jaxvr.Grid.from_table(jnp.asarray(np.linspace(0.2, 4, 16)),
+                               jnp.full((16, 3), 0.5), domain=[(0, 1)])
+    cam = look_at((2.0, 1.3, 1.1), (0, 0, 0), image_size=(5, 5), width=2.6, dtype=F64)
+
+    def loss(fields):
+        return jnp.sum(render(jaxvr.Volume(fields, spacing=vol.spacing, origin=vol.origin), tf,
+                              cam, method="frustum", n_slices=8)[..., 3])
+
+    v = jnp.asarray(np.random.default_rng(2).normal(size=vol.fields.shape))
+    _, jvp = jax.jvp(loss, (vol.fields,), (v,))
+    fd = fd_jvp(loss, vol.fields, v, rel_step=1e-7)
+    assert_close(jvp, fd, rtol=1e-4)
+
+
+def test_vmap_over_cameras_equals_loop():
+    vol = datasets.marschner_lobb(12, dtype=F64)
+    tf = step_tf(16, 0.5, 5.0)
+    cams = orbit(4, radius=3.0, image_size=(8, 8), width=2.6, dtype=F64)
+    batched = render(vol, tf, cams, method="frustum", n_slices=12)
+    assert batched.shape == (4, 8, 8, 4)
+    from jaxvr.camera import camera_at
+    for i in range(4):
+        one = render(vol, tf, camera_at(cams, i), method="frustum", n_slices=12)
+        assert_close(batched[i], one, atol=1e-12)
+    explicit = jax.vmap(lambda c: render(vol, tf, c, method="frustum", n_slices=12))(cams)
+    assert_close(explicit, batched, atol=1e-12)
+
+
+def test_render_traces_once_per_configuration():
+    vol = datasets.marschner_lobb(10)
+    tf = step_tf(16, 0.5, 5.0, dtype=jnp.float32)
+    cam = look_at((3, 1, 1), (0, 0, 0), image_size=(6, 6))
+    cam2 = look_at((1, 3, 1), (0, 0, 0), image_size=(6, 6))
+    render(vol, tf, cam, n_slices=9, method="segment")
+    before = _TRACES["render"]
+    tf2 = jaxvr.Grid(tf.raw_tau * 2, tf.raw_color, tf.domain, parameterization="bounded")
+    render(vol, tf2, cam2, n_slices=9, method="segment")
+    render(vol, tf, cam2, n_slices=9, method="segment")
+    assert _TRACES["render"] == before
+    render(vol, tf, cam, n_slices=10, method="segment")
+    assert _TRACES["render"] == before + 1
+
+
+# ------------------------------------------------------------------------------------------
+# Robustness
+
+
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+def test_no_nan_in_degenerate_scenes(method):
+    ml = datasets.marschner_lobb(10, dtype=F64)
+    const = jaxvr.Volume(jnp.full((6, 6, 6), 0.5, F64), spacing=(0.4,) * 3, origin=(-1, -1, -1))
+    single = np.zeros(16)
+    single[9] = 5.0
+    tfs = {
+        "empty": jaxvr.Grid.from_table(jnp.zeros(16, F64), jnp.zeros((16, 3), F64),
+                                       domain=[(0, 1)], parameterization="bounded"),
+        "opaque": jaxvr.Grid.from_table(jnp.full(16, 1e6, F64), jnp.full((16, 3), 0.7, F64),
+                                        domain=[(0, 1)], parameterization="bounded"),
+        "single": jaxvr.Grid.from_table(jnp.asarray(single), jnp.full((16, 3), 0.7, F64),
+                                        domain=[(0, 1)], parameterization="bounded"),
+    }
+    cams = [look_at((2.5, 1.0, 1.0), (0, 0, 0), image_size=(6, 6), width=2.5, dtype=F64),
+            look_at((0.1, 0.05, 0.0), (1, 0.5, 0.2), image_size=(6, 6), projection="perspective",
+                    fov_y=60, dtype=F64)]  # the second camera sits inside the volume
+    for vol in (ml, const):
+        for name, tf in tfs.items():
+            for cam in cams:
+                def loss(raw, tf=tf, vol=vol, cam=cam):
+                    t = jaxvr.Grid(raw, tf.raw_color, tf.domain, parameterization="bounded")
+                    return jnp.sum(render(vol, t, cam, method=method, n_slices=8))
+                val, grad = jax.value_and_grad(loss)(tf.raw_tau)
+                assert_finite((val, grad), what=f"{name} {method}")
+                img = render(vol, tf, cam, method=method, n_slices=8)
+                assert float(img.min()) >= 0 and float(img[..., 3].max()) <= 1 + 1e-12
+    img = render(ml, tfs["opaque"], cams[0], method=method, n_slices=8)
+    assert float(img[..., 3].max()) == pytest.approx(1.0)
+
+
+def test_background_makes_the_image_opaque():
+    vol = datasets.marschner_lobb(10)
+    tf = step_tf(16, 0.5, 5.0, dtype=jnp.float32)
+    cam = look_at((3, 1, 1), (0, 0, 0), image_size=(6, 6), width=4.0)
+    plain = render(vol, tf, cam, n_slices=9)
+    bg = render(vol, tf, cam, n_slices=9, background=(1.0, 0.0, 0.5))
+    assert_close(bg[..., 3], np.ones((6, 6)), atol=0)
+    p = np.asarray(plain, np.float64)
+    assert_close(bg[..., :3], p[..., :3] + (1 - p[..., 3:]) * np.array([1.0, 0.0, 0.5]),
+                 atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n_slices": 0}, "n_slices must be >= 2"),
+        ({"method": "raycast"}, "method must be one of"),
+        ({"formula": "exact", "method": "frustum"}, "use method='segment'"),
+        ({"n_slices": 4, "slice_distance": 0.1}, "exactly one of n_slices and slice_distance"),
+        ({"background": (1.0, 0.0)}, "background must be an RGB triple"),
+    ],
+)
+def test_bad_render_arguments(kwargs, match):
+    vol = datasets.marschner_lobb(8)
+    tf = step_tf(16, dtype=jnp.float32)
+    cam = look_at((3, 1, 1), (0, 0, 0), image_size=(4, 4))
+    with pytest.raises(ValueError, match=match):
+        render(vol, tf, cam, **kwargs)
+
+
+def test_tf_dimension_must_match_fields():
+    vol = datasets.default_scene(n=8)
+    with pytest.raises(ValueError, match="tf has 1 dimensions but the volume has 2 fields"):
+        render(vol, step_tf(16, dtype=jnp.float32), look_at((3, 1, 1), (0, 0, 0),
+                                                           image_size=(4, 4)))
+
+
+def test_camera_with_zero_size_image_raises():
+    with pytest.raises(ValueError, match="image_size must be at least"):
+        look_at((3, 1, 1), (0, 0, 0), image_size=(0, 4))
+
+
+def test_stack_cameras_requires_one_image_size():
+    a = look_at((3, 1, 1), (0, 0, 0), image_size=(4, 4))
+    b = look_at((3, 1, 1), (0, 0, 0), image_size=(5, 4))
+    with pytest.raises(ValueError, match="share image_size"):
+        stack_cameras([a, b])
