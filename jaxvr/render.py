@@ -164,6 +164,10 @@ def _render_single(
     oc, dc = oc.astype(dt), dc.astype(dt)
     lo, hi = volume.bounds
     t_in, t_out = _ray_box(oc, dc, lo, hi)
+    # rays that miss get an empty interval at 0 (their bounds may be +-inf)
+    hit = t_out > t_in
+    t_in = jnp.where(hit, t_in, jnp.zeros_like(t_in))
+    t_out = jnp.where(hit, t_out, jnp.zeros_like(t_out))
     ray_len = jnp.sqrt(jnp.sum(dc * dc, axis=-1))  # world length per unit depth
     depths = depths.astype(dt)
     s_count = depths.shape[0]

@@ -287,6 +287,19 @@ def test_no_nan_in_degenerate_scenes(method):
     assert float(img[..., 3].max()) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+def test_axis_aligned_camera_with_rays_missing_the_volume(method):
+    """Rays parallel to a face and outside the box have an infinite slab interval: they must
+    render transparent black, not NaN."""
+    vol = datasets.marschner_lobb(10)
+    tf = step_tf(16, 0.3, 5.0, dtype=jnp.float32)
+    cam = look_at((0.0, -4.0, 0.0), (0, 0, 0), image_size=(12, 12), width=4.0)
+    img = np.asarray(render(vol, tf, cam, method=method, n_slices=12))
+    assert np.all(np.isfinite(img))
+    assert np.all(img[:, :2] == 0) and np.all(img[:, -2:] == 0)  # left/right of the box
+    assert img[..., 3].max() > 0.5
+
+
 def test_background_makes_the_image_opaque():
     vol = datasets.marschner_lobb(10)
     tf = step_tf(16, 0.5, 5.0, dtype=jnp.float32)
