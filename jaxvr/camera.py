@@ -178,6 +178,6 @@ def stack_cameras(cameras) -> Camera:
 
 
 def camera_at(cameras: Camera, i: int) -> Camera:
-    """Camera `i` of a batched `Camera` (leading axis `(n,)`)."""
+    """Camera `i` of a batched `Camera` (arrays `(n, 3)` -> `(3,)`)."""
     return Camera(cameras.eye[i], cameras.forward[i], cameras.right[i], cameras.up[i],
                   cameras.pixel_size[i], cameras.image_size, cameras.projection)

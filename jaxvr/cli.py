@@ -57,7 +57,7 @@ def _scene(name: str):
                                    parameterization="bounded")
     else:
         vol = jaxvr.datasets.default_scene(n=64)
-        gmax = float(vol.value_range(1)[1])
+        gmax = float(vol.value_range(field=1)[1])
         tf = jaxvr.GaussianMixture(
             jnp.asarray([[0.5, 0.25 * gmax], [0.75, 0.1 * gmax]], jnp.float32),
             np.array([[0.03, 0.1 * gmax], [0.05, 0.05 * gmax]]), [40.0, 10.0],

@@ -82,7 +82,7 @@ def marschner_lobb_function(x, y, z, *, f_m: float = ML_F_M, alpha: float = ML_A
     return (1.0 - np.sin(0.5 * np.pi * z) + alpha * (1.0 + rho_r)) / (2.0 * (1.0 + alpha))
 
 
-def marschner_lobb(n: int = 64, *, dtype=jnp.float32) -> Volume:
+def marschner_lobb(n: int, *, dtype=jnp.float32) -> Volume:
     """The Marschner–Lobb test volume sampled on an `n³` grid over [-1, 1]³ (DESIGN §6).
 
     `f_M = 6`, `α = 0.25`; spacing `2/(n-1)` on every axis, origin `(-1, -1, -1)`, so the box of
@@ -99,7 +99,7 @@ def marschner_lobb(n: int = 64, *, dtype=jnp.float32) -> Volume:
     )
 
 
-def two_field_circles(n: int = 64, *, dtype=jnp.float32) -> Volume:
+def two_field_circles(n: int, *, dtype=jnp.float32) -> Volume:
     """A two-field scene on [-1, 1]³ whose 2-D TF peaks lie on known circles.
 
     Field 0 `"radius"` is `r = |p|`, the world distance from the centre (0 at the centre, 1 on
@@ -149,7 +149,8 @@ def textured_isosurface(
     direction: Sequence[float] = (0.0, 0.0, 1.0),
     name: str = "texture",
 ) -> Volume:
-    """Append a smooth "texture coordinate" field so a 2-D TF textures an isosurface (Fig. 6).
+    """Append a smooth "texture coordinate" field so a 2-D TF textures an isosurface (Fig. 6):
+    fields `(F, nz, ny, nx)` -> `(F + 1, nz, ny, nx)`.
 
     The new field is the normalised world coordinate along `direction`,
     `t(p) = (p·d̂ − min_box p·d̂) / (max_box p·d̂ − min_box p·d̂)`, in [0, 1] over the box of voxel
@@ -184,12 +185,13 @@ def textured_isosurface(
 
 
 def default_scene(*, n: int = 64) -> Volume:
-    """The bundled default scene: Marschner–Lobb density and its gradient magnitude, `n³`.
+    """The bundled default scene: Marschner–Lobb density and its gradient magnitude, fields
+    `(2, n, n, n)`.
 
     Two fields on [-1, 1]³ (float32): `"density"` in [0, 1] and `"gradient_magnitude"`
     (`|∇ρ|` in world units by finite differences). Needs no data files; deterministic.
     """
-    return marschner_lobb(n).with_gradient_magnitude(0, name="gradient_magnitude")
+    return marschner_lobb(n).with_gradient_magnitude(field=0, name="gradient_magnitude")
 
 
 # --------------------------------------------------------------------------------------------
@@ -274,8 +276,8 @@ def mni152(*, downsample: int = 1, path: str | None = None) -> Volume:
 
 
 def climate(
-    variable: str = "t",
     *,
+    variable: str = "t",
     downsample: int = 1,
     spacing: Sequence[float] = (1.0, 1.0, 1.0),
     path: str | None = None,

@@ -38,7 +38,8 @@ LOOKUPS = ("linear", "nearest")
 def prefix_sum(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
     """Inclusive pairwise prefix sum of `x` along `axis` with a zero prepended.
 
-    Shape: `x.shape` with `axis` one longer. Pairwise (tree) summation keeps the rounding error
+    Shape: `x.shape` with `axis` one longer, e.g. `(R, C)` -> `(R + 1, C)` for `axis=0`.
+    Pairwise (tree) summation keeps the rounding error
     `O(log2 n)` ulps of the total instead of the `O(n)` of a running sum.
     """
     s = jax.lax.associative_scan(jnp.add, x, axis=axis)
@@ -100,7 +101,9 @@ def _per_field(values, like: Array) -> Array:
 
 
 def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
-    """Build the `IntegralTable` (all `2^F` prefix tables) of a TF or a `TFTable`."""
+    """Build the `IntegralTable` of a TF or a `TFTable` (bins `(R_1, ..., R_F)`): all `2^F`
+    prefix tables, from the TF table `(R_1, ..., R_F, 4)` to the summed-area table
+    `(R_1 + 1, ..., R_F + 1, 4)`."""
     t = tf.table() if isinstance(tf, AbstractTF) else tf
     if not isinstance(t, TFTable):
         raise ValueError(f"tf must be a transfer function or a TFTable, got {type(tf).__name__}")

@@ -143,7 +143,7 @@ def render_reference(
         surf64 = None if surfaceness is None else jax.tree_util.tree_map(to64, surfaceness)
         grad_volume = None
         if surfaceness is not None:
-            grads = [np.asarray(vol64.gradient_magnitude(f)) for f in range(vol64.n_fields)]
+            grads = [np.asarray(vol64.gradient_magnitude(field=f)) for f in range(vol64.n_fields)]
             grad_volume = Volume(np.stack(grads), spacing=vol64.spacing, origin=vol64.origin)
         return np.asarray(_reference_impl(vol64, table, cam64, n_steps, s, surf64, grad_volume,
                                           max_cuts))

@@ -42,15 +42,15 @@ _TRACES: collections.Counter = collections.Counter()  # trace counts, for the re
 
 
 class Phong(eqx.Module):
-    """Blinn-Phong shading with a headlight, from the frustum's eye-space gradient of field
-    `field`: `C <- C (ambient + diffuse |n.l|) + specular |n.l|^shininess alpha` (white
-    highlight, premultiplied). `n = -grad s / |grad s|`."""
+    """Blinn-Phong shading with a headlight, from the frustum's eye-space gradient `(H, W, 3)`
+    of field `field`: `C <- C (ambient + diffuse |n.l|) + specular |n.l|^shininess alpha`
+    (white highlight, premultiplied), `n = -grad s / |grad s|`. All arguments keyword-only."""
 
-    ambient: float = 0.3
-    diffuse: float = 0.7
-    specular: float = 0.2
-    shininess: float = 32.0
-    field: int = eqx.field(static=True, default=0)
+    ambient: float = eqx.field(default=0.3, kw_only=True)
+    diffuse: float = eqx.field(default=0.7, kw_only=True)
+    specular: float = eqx.field(default=0.2, kw_only=True)
+    shininess: float = eqx.field(default=32.0, kw_only=True)
+    field: int = eqx.field(static=True, default=0, kw_only=True)
 
 
 def bounding_sphere(volume: Volume) -> tuple[np.ndarray, float]:

@@ -299,12 +299,12 @@ class Volume(eqx.Module):
             raise ValueError(f"field index {f} out of range for {self.n_fields} field(s)")
         return f % self.n_fields
 
-    def value_range(self, field: int | str = 0) -> tuple[float, float]:
+    def value_range(self, *, field: int | str = 0) -> tuple[float, float]:
         """`(min, max)` of one field as Python floats (needs concrete values, not tracers)."""
         f = self.fields[self.field_index(field)]
         return float(jnp.min(f)), float(jnp.max(f))
 
-    def gradient_magnitude(self, field: int | str = 0) -> Float[Array, "nz ny nx"]:
+    def gradient_magnitude(self, *, field: int | str = 0) -> Float[Array, "nz ny nx"]:
         """`|∇f|` of one field in world units, `(nz, ny, nx)`.
 
         Central differences inside, one-sided differences on the faces, each axis divided by its
@@ -335,7 +335,7 @@ class Volume(eqx.Module):
             names=(*self.names, name),
         )
 
-    def with_gradient_magnitude(self, field: int | str = 0, *, name: str | None = None) -> Volume:
+    def with_gradient_magnitude(self, *, field: int | str = 0, name: str | None = None) -> Volume:
         """A new `Volume` with `gradient_magnitude(field)` appended.
 
         The default name is `"|grad NAME|"` with NAME the source field's name.
@@ -343,14 +343,14 @@ class Volume(eqx.Module):
         idx = self.field_index(field)
         if name is None:
             name = f"|grad {self.names[idx]}|"
-        return self.with_field(self.gradient_magnitude(idx), name=name)
+        return self.with_field(self.gradient_magnitude(field=idx), name=name)
 
     def normalized(self, field: int | str, lo: float, hi: float) -> Volume:
         """A new `Volume` with one field rescaled by `(f - lo) / (hi - lo)`.
 
         This maps a TF domain `[lo, hi]` (DESIGN §1) onto `[0, 1]`; values outside `[lo, hi]`
         land outside `[0, 1]` (they are not clamped here: the TF lookup clamps). For a min-max
-        rescale use `vol.normalized(field, *vol.value_range(field))`.
+        rescale use `vol.normalized(field, *vol.value_range(field=field))`.
         """
         idx = self.field_index(field)
         lo, hi = float(lo), float(hi)

@@ -5,13 +5,23 @@ import re
 
 import jaxvr
 
-SHAPE = re.compile(r"\([^()]*(\.\.\.|[A-Z]\b|[A-Z]_|\d)[^()]*\)")
-NO_ARRAYS = {"FORMULAS", "AbstractTF"}  # constants / abstract bases without array arguments
+SHAPE = re.compile(r"\([^()]*(,|\.\.\.)[^()]*\)")  # "(H, W, 4)", "(3,)", "(..., F)"
+# constants and abstract bases, which take no arrays
+NO_ARRAYS = {"jaxvr.FORMULAS", "jaxvr.METHODS", "jaxvr.AbstractTF"}
+
+
+MODULES = (jaxvr, jaxvr.datasets, jaxvr.io)
 
 
 def public_objects():
-    for name in jaxvr.__all__:
-        yield name, getattr(jaxvr, name)
+    for mod in MODULES:
+        names = getattr(mod, "__all__", None) or [n for n in vars(mod) if not n.startswith("_")]
+        for name in names:
+            obj = getattr(mod, name)
+            if inspect.ismodule(obj) or (mod is not jaxvr and getattr(obj, "__module__", None)
+                                         != mod.__name__):
+                continue
+            yield f"{mod.__name__}.{name}", obj
 
 
 def public_callables():

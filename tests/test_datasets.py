@@ -119,7 +119,7 @@ def test_textured_isosurface_appends_a_normalised_linear_coordinate(direction):
     rng = np.random.default_rng(1)
     pts = lo + rng.uniform(size=(30, 3)) * (hi - lo)
     assert_close(np.asarray(vol.sample(pts))[:, 1], (pts @ d - pmin) / (pmax - pmin), atol=1e-12)
-    assert_close(vol.value_range(1), (0.0, 1.0), atol=1e-12)
+    assert_close(vol.value_range(field=1), (0.0, 1.0), atol=1e-12)
     with pytest.raises(ValueError, match="direction"):
         datasets.textured_isosurface(base, direction=(0, 0, 0))
 
@@ -155,7 +155,7 @@ def test_ct_head_shape_spacing_and_hounsfield_range():
     vol = datasets.ct_head()
     assert vol.shape == (108, 256, 256) and vol.dtype == jnp.float32 and vol.names == ("ct",)
     assert_close(vol.spacing, (0.957, 0.957, 1.5), atol=5e-4)
-    assert vol.value_range(0) == (-1024.0, 2986.0)
+    assert vol.value_range(field=0) == (-1024.0, 2986.0)
     small = datasets.ct_head(downsample=4)
     assert small.shape == (27, 64, 64)
     assert_close(small.spacing, np.asarray(vol.spacing) * 4, rtol=1e-12)
@@ -166,7 +166,7 @@ def test_mri_head_shape_and_spacing():
     vol = datasets.mri_head()
     assert vol.shape == (62, 128, 128) and vol.dtype == jnp.float32
     assert vol.spacing == (2.0, 2.0, 3.0)
-    lo, hi = vol.value_range(0)
+    lo, hi = vol.value_range(field=0)
     assert lo >= 0.0 and hi > 100.0
     assert datasets.mri_head(downsample=2).shape == (31, 64, 64)
 
@@ -207,7 +207,7 @@ def test_mni152_message_when_nilearn_absent(monkeypatch):
 @pytest.mark.parametrize("variable", ["t", "rhumidity", "var3"])
 def test_climate_variables(variable):
     _require(datasets.CLIMATE_PATH, "apt-get install libncarg-data")
-    vol = datasets.climate(variable)
+    vol = datasets.climate(variable=variable)
     assert vol.shape == (17, 96, 192) and vol.names == (variable,) and vol.dtype == jnp.float32
     with netcdf_file(datasets.CLIMATE_PATH, "r", mmap=False) as f:
         ref = np.array(f.variables[variable].data[0], dtype=np.float32)

@@ -182,7 +182,7 @@ def test_frustum_covers_thin_curves():
 def test_loss_gradient_matches_finite_differences(method, ndim):
     vol = datasets.default_scene(n=10)
     vol = jaxvr.Volume(vol.fields[:ndim].astype(F64), spacing=vol.spacing, origin=vol.origin)
-    lo, hi = vol.value_range(0), vol.value_range(1) if ndim == 2 else None
+    lo, hi = vol.value_range(field=0), vol.value_range(field=1) if ndim == 2 else None
     dom = [(lo[0], lo[1])] + ([(hi[0], hi[1] * 1.01)] if ndim == 2 else [])
     shape = (12,) if ndim == 1 else (8, 6)
     rng = np.random.default_rng(1)

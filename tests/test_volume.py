@@ -304,20 +304,20 @@ def test_field_selection_by_index_and_name():
     rng = np.random.default_rng(11)
     fields, vol = _random_volume(rng)
     vol = Volume(fields, names=("a", "b"))
-    assert vol.value_range("b") == vol.value_range(1) == vol.value_range(-1)
-    assert vol.value_range(0) == (float(fields[0].min()), float(fields[0].max()))
+    assert vol.value_range(field="b") == vol.value_range(field=1) == vol.value_range(field=-1)
+    assert vol.value_range(field=0) == (float(fields[0].min()), float(fields[0].max()))
     with pytest.raises(ValueError, match="field"):
-        vol.value_range(2)
+        vol.value_range(field=2)
     with pytest.raises(ValueError, match="field 'c'"):
-        vol.gradient_magnitude("c")
+        vol.gradient_magnitude(field="c")
 
 
 def test_normalized_maps_lo_hi_to_zero_one():
     rng = np.random.default_rng(12)
     fields, vol = _random_volume(rng)
-    lo, hi = vol.value_range(1)
+    lo, hi = vol.value_range(field=1)
     norm = vol.normalized(1, lo, hi)
-    assert_close(norm.value_range(1), (0.0, 1.0), atol=1e-14)
+    assert_close(norm.value_range(field=1), (0.0, 1.0), atol=1e-14)
     assert_close(norm.fields[0], fields[0], atol=0.0)
     assert_close(vol.normalized(0, -2.0, 2.0).fields[0], (fields[0] + 2.0) / 4.0, rtol=1e-15)
     with pytest.raises(ValueError, match="lo and hi"):
