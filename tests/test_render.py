@@ -347,3 +347,98 @@ def test_stack_cameras_requires_one_image_size():
     b = look_at((3, 1, 1), (0, 0, 0), image_size=(5, 4))
     with pytest.raises(ValueError, match="share image_size"):
         stack_cameras([a, b])
+
+
+# ------------------------------------------------------------------------------------------
+# 2-D TFs, surfaceness, shading, real data
+
+
+def test_methods_converge_on_two_field_scene_with_2d_tf():
+    """All three methods approach the reference as slices are added (2-D TF, smooth Gaussian
+    mixture over (r, z)); frustum against the area-averaged reference, the others against the
+    point-sampled one."""
+    vol = datasets.two_field_circles(17, dtype=F64)
+    tf = jaxvr.GaussianMixture(jnp.asarray([[0.8, 0.2], [0.5, -0.4]]),
+                               np.array([[0.08, 0.3], [0.1, 0.2]]), [6.0, 4.0],
+                               [[0.9, 0.4, 0.1], [0.1, 0.5, 0.9]], domain=[(0, 1.8), (-1, 1)],
+                               resolution=(24, 20)).table()
+    cam = look_at((2.5, -1.6, 1.5), (0, 0, 0), image_size=(14, 14), width=2.6, dtype=F64)
+    ref1 = render_reference(vol, tf, cam, subpixels=1)
+    ref3 = render_reference(vol, tf, cam, subpixels=3)
+    errs = {}
+    for method, ref in (("post", ref1), ("segment", ref1), ("frustum", ref3)):
+        errs[method] = [rmse(render(vol, tf, cam, method=method, n_slices=n), ref)
+                        for n in (8, 32)]
+    print("two-field 2-D TF errors [8, 32 slices]:", errs)
+    for method, (coarse, fine) in errs.items():
+        assert fine < coarse, method
+    assert errs["segment"][1] < errs["segment"][0] / 2
+
+
+def test_surfaceness_on_a_linear_field_scales_extinction_by_gradient():
+    """For s = a x (constant |grad s| = a) and chi = 1 the frustum's optical depth is multiplied
+    by a / g0 (paper Eq. 9): equal to a plain render with tau scaled by a / g0."""
+    n = 9
+    x = np.linspace(0, 1, n)
+    a = 0.6
+    field = np.broadcast_to((a * x)[None, None, :], (n, n, n)).astype(np.float64)
+    vol = jaxvr.Volume(jnp.asarray(field), spacing=(1 / (n - 1),) * 3)
+    tau = np.linspace(0.5, 3.0, 10)
+    col = np.tile([[0.8, 0.5, 0.2]], (10, 1))
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(col), domain=[(0, 0.6)],
+                               parameterization="bounded")
+    tf_scaled = jaxvr.Grid.from_table(jnp.asarray(tau * a / 2.0), jnp.asarray(col),
+                                      domain=[(0, 0.6)], parameterization="bounded")
+    surf = jaxvr.Surfaceness(jnp.ones(4, F64), domain=[(0, 0.6)], g0=2.0)
+    cam = look_at((0.5, -3.0, 0.5), (0.5, 0.5, 0.5), image_size=(6, 6), width=0.9, dtype=F64)
+    with_surf = render(vol, tf, cam, method="frustum", n_slices=12, surfaceness=surf)
+    plain = render(vol, tf_scaled, cam, method="frustum", n_slices=12)
+    assert_close(with_surf, plain, atol=1e-10)
+    off = jaxvr.Surfaceness(jnp.zeros(4, F64), domain=[(0, 0.6)], g0=2.0)
+    assert_close(render(vol, tf, cam, method="frustum", n_slices=12, surfaceness=off),
+                 render(vol, tf, cam, method="frustum", n_slices=12), atol=1e-12)
+
+
+def test_phong_shading_with_gradient_along_the_view():
+    """Gradient parallel to the view direction: |n.l| = 1, so shading gives
+    C (ambient + diffuse) + specular alpha; ambient = 1, diffuse = specular = 0 is a no-op."""
+    n = 9
+    z = np.linspace(0, 1, n)
+    field = np.broadcast_to(z[:, None, None] * 0.8, (n, n, n)).astype(np.float64)
+    vol = jaxvr.Volume(jnp.asarray(field), spacing=(1 / (n - 1),) * 3)
+    tf = step_tf(16, 0.2, 2.0)
+    cam = look_at((0.5, 0.5, 3.0), (0.5, 0.5, 0.5), up=(0, 1, 0), image_size=(5, 5), width=0.8,
+                  dtype=F64)
+    plain = np.asarray(render(vol, tf, cam, method="frustum", n_slices=16))
+    unit = render(vol, tf, cam, method="frustum", n_slices=16,
+                  shading=jaxvr.Phong(ambient=1.0, diffuse=0.0, specular=0.0))
+    assert_close(unit, plain, atol=1e-12)
+    lit = np.asarray(render(vol, tf, cam, method="frustum", n_slices=16,
+                            shading=jaxvr.Phong(ambient=0.2, diffuse=0.5, specular=0.3)))
+    # per segment C' = 0.7 C + 0.3 alpha; composited, the same linear map of (C, A)
+    assert_close(lit[..., :3], 0.7 * plain[..., :3] + 0.3 * plain[..., 3:], atol=1e-12)
+
+
+def test_ct_head_png(tmp_path):
+    """Render the real CT head (Debian invesalius-examples) to a PNG: skin and bone."""
+    try:
+        vol = datasets.ct_head(downsample=4)
+    except FileNotFoundError as err:
+        pytest.skip(str(err))
+    vol = vol.normalized(0, -1024.0, 2000.0)
+    s = (np.arange(96) + 0.5) / 96 * 3024 - 1024
+    tau = np.where((s > -300) & (s < 100), 0.05, 0.0) + np.where(s > 400, 2.0, 0.0)
+    col = np.where((s > 400)[:, None], [0.95, 0.93, 0.85], [0.85, 0.55, 0.45])
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0, 1)], parameterization="bounded")
+    c = np.asarray(vol.center)
+    cam = look_at(c + np.array([0.0, -2.0, 0.3]) * vol.diagonal, c, image_size=(96, 96),
+                  width=vol.diagonal * 0.85)
+    img = np.asarray(render(vol, tf, cam, method="frustum", n_slices=96,
+                            shading=jaxvr.Phong(), surfaceness=None))
+    assert np.all(np.isfinite(img))
+    assert 0.2 < float((img[..., 3] > 0.5).mean()) < 0.9  # the head fills part of the frame
+    path = tmp_path / "ct_head.png"
+    jaxvr.io.write_png(path, img, background=(1, 1, 1))
+    back = jaxvr.io.read_png(path)
+    assert back.shape[:2] == (96, 96)
