@@ -1,5 +1,7 @@
-"""The `jaxvr` command line: a thin layer over the library.
+"""The `jaxvr` command line: a thin layer over the library and `jaxvr.runner`.
 
+    jaxvr run CONFIG [--out DIR] [--set key.path=value ...]   run an experiment config
+    jaxvr run --resume RUN_DIR                                finish an interrupted run
     jaxvr info                         versions and devices
     jaxvr render [--out DIR] [...]     render the bundled default scene (or a data set) to EXR + PNG
 """
@@ -87,11 +89,66 @@ def _render(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from jaxvr import runner
+
+    progress = False if args.no_progress else None
+    try:
+        if args.resume is not None:
+            if args.config is not None or args.set:
+                print("error: --resume RUN_DIR takes no CONFIG and no --set (the run keeps its "
+                      "own config.yaml)", file=sys.stderr)
+                return 2
+            run_dir = runner.resume(args.resume, progress=progress)
+        else:
+            if args.config is None:
+                print("error: give CONFIG (a YAML file) or --resume RUN_DIR", file=sys.stderr)
+                return 2
+            cfg = runner.load_config(args.config, args.set)
+            print(f"running {cfg.kind} experiment {cfg.run_name!r} under {args.out}/",
+                  flush=True)
+            run_dir = runner.run(cfg, args.out, resume=not args.new, progress=progress)
+    except runner.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except runner.RunDirError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return _report(run_dir)
+
+
+def _report(run_dir) -> int:
+    from jaxvr import runner
+
+    st = runner.read_status(run_dir)
+    metrics = runner.read_json(run_dir / "metrics.json")
+    for table in metrics.get("tables", []):
+        if table["name"] in metrics.get("headline", []):
+            print(f"\n{table['title']}\n\n{table['markdown']}")
+    for note in metrics.get("notes", []):
+        print(f"note: {note}")
+    print(f"{st.get('state')}: {st.get('units_computed')} units computed, "
+          f"{st.get('units_reused')} reused")
+    print(f"report: {os.path.abspath(run_dir / 'index.html')}")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the `jaxvr` console script; `argv` defaults to `sys.argv[1:]`."""
     parser = argparse.ArgumentParser(prog="jaxvr", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("info", help="versions and devices").set_defaults(func=_info)
+    rr = sub.add_parser("run", help="run an experiment config (see docs/runner.md)")
+    rr.add_argument("config", nargs="?", help="YAML config, e.g. configs/quickstart.yaml")
+    rr.add_argument("--out", default="runs", help="parent directory of run directories "
+                    "(default: runs)")
+    rr.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                    help="override a config key (value parsed as YAML); repeatable")
+    rr.add_argument("--resume", metavar="RUN_DIR", help="continue this interrupted run")
+    rr.add_argument("--new", action="store_true", help="always start a new run directory, "
+                    "even if an unfinished run of the same config is in --out")
+    rr.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rr.set_defaults(func=_run)
     r = sub.add_parser("render", help="render a bundled scene to EXR and PNG")
     r.add_argument("--scene", choices=SCENES, default="default")
     r.add_argument("--method", choices=("post", "segment", "frustum"), default="frustum")

@@ -1,0 +1,439 @@
+"""The typed, frozen experiment configuration and its YAML reader.
+
+A config is a YAML mapping (read with `yaml.safe_load`) checked against the frozen dataclasses
+below: every key must be known, every value must have the declared type and range, and each
+error names the key path, e.g. `render.n_slices: expected int >= 2, got 0`. `--set key.path=value`
+overrides (`apply_overrides`) are applied to the mapping before checking, with the value parsed
+as YAML, so `--set render.n_slices=[8,16]` and `--set scene.size=24` both work.
+
+Conventions of the reader:
+
+- a list-valued key also takes a single value (`n_slices: 64` means `[64]`);
+- a float key takes integers and numeric strings (`eps: 1e-10` is a *string* to YAML 1.1,
+  which `yaml.safe_load` implements, so it is accepted and converted);
+- booleans are never taken as numbers;
+- the sections of other experiment kinds are errors (`gradcheck: section for kind 'gradcheck',
+  but kind is 'render'`), so an override is never silently ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "KINDS",
+    "Config",
+    "ConfigError",
+    "FitConfig",
+    "GradcheckConfig",
+    "RenderConfig",
+    "SceneConfig",
+    "StabilityConfig",
+    "TimeVsErrorConfig",
+    "apply_overrides",
+    "config_hash",
+    "load_config",
+    "parse_config",
+    "to_dict",
+    "to_yaml",
+]
+
+METHODS = ("post", "segment", "frustum")
+FORMULAS = ("kraus", "engel", "exact")
+LOOKUPS = ("linear", "nearest")
+SCENES = ("default", "marschner_lobb", "two_field", "ct_head")
+PEERS = ("plain_jax", "volpack", "vtk")
+DTYPES = ("float32", "float64")
+
+
+class ConfigError(ValueError):
+    """A config error; `path` is the dotted key path it is about ("" for the whole config)."""
+
+    def __init__(self, path: str, message: str):
+        self.path = path
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+def _f(default=dataclasses.MISSING, *, ge=None, gt=None, le=None, choices=None, nonempty=False,
+       doc=""):
+    """A dataclass field with range metadata for the reader."""
+    meta = {"ge": ge, "gt": gt, "le": le, "choices": choices, "nonempty": nonempty, "doc": doc}
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for defaults")
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------------
+# the schema
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What is rendered: a named volume, its TF and one camera (see `jaxvr.runner.scenes`)."""
+
+    name: str = _f("default", choices=SCENES,
+                   doc="default (Marschner-Lobb density x gradient magnitude, 2-D TF), "
+                       "marschner_lobb (1-D TF), two_field (thin-curve 2-D TF), ct_head (2-D TF "
+                       "over HU x gradient magnitude; needs invesalius-examples)")
+    size: int = _f(32, ge=4, doc="grid points per axis (analytic scenes)")
+    downsample: int = _f(4, ge=1, doc="block-mean factor (ct_head)")
+    image_size: int = _f(64, ge=2, doc="square image, pixels per side")
+    tf_resolution: int = _f(64, ge=2, doc="TF bins per axis (time_vs_error: of the reference "
+                                          "TF; the methods use time_vs_error.tf_resolutions)")
+    dtype: str = _f("float32", choices=DTYPES)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Kind `render`: every method x formula x lookup x slice count against the reference."""
+
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    formulas: tuple[str, ...] = _f(("kraus",), choices=FORMULAS, nonempty=True)
+    lookups: tuple[str, ...] = _f(("linear",), choices=LOOKUPS, nonempty=True)
+    n_slices: tuple[int, ...] = _f((64,), ge=2, nonempty=True)
+    reference_subpixels: int = _f(2, ge=1)
+    repeats: int = _f(3, ge=1, doc="timed calls after the first (median reported)")
+
+
+@dataclass(frozen=True)
+class TimeVsErrorConfig:
+    """Kind `time_vs_error`: the Pareto sweep against `render_reference`, with peers."""
+
+    scenes: tuple[SceneConfig, ...] = _f(
+        (SceneConfig(name="marschner_lobb", tf_resolution=256),
+         SceneConfig(name="two_field", tf_resolution=256)), nonempty=True)
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    formulas: tuple[str, ...] = _f(("kraus", "engel"), choices=FORMULAS, nonempty=True)
+    lookups: tuple[str, ...] = _f(("linear",), choices=LOOKUPS, nonempty=True)
+    n_slices: tuple[int, ...] = _f((8, 16, 32, 64, 128), ge=2, nonempty=True)
+    tf_resolutions: tuple[int, ...] = _f((64,), ge=1, nonempty=True,
+                                         doc="TF bins per axis the methods use: divisors of "
+                                             "each scene's tf_resolution (box-averaged)")
+    reference_subpixels: int = _f(2, ge=1)
+    peers: tuple[str, ...] = _f(("plain_jax", "volpack", "vtk"), choices=PEERS)
+    error_levels: tuple[float, ...] = _f((0.03, 0.01, 0.003), gt=0.0, nonempty=True)
+    repeats: int = _f(3, ge=1)
+
+
+@dataclass(frozen=True)
+class StabilityConfig:
+    """Kind `stability`: the numerics of the eps-ratio and the tables under extreme inputs."""
+
+    eps: tuple[float, ...] = _f((0.0, 1e-14, 1e-12, 1e-10, 1e-8, 1e-6, 1e-4, 1e-2), ge=0.0,
+                                le=1.0, nonempty=True)
+    table_sizes: tuple[int, ...] = _f((64, 128, 256, 512, 1024, 2048), ge=2, nonempty=True)
+    decade_lo: int = _f(-6, ge=-30, le=30, doc="tau and d swept over 10^lo .. 10^hi")
+    decade_hi: int = _f(6, ge=-30, le=30)
+    points_per_decade: int = _f(2, ge=1)
+    n_segments: int = _f(256, ge=1, doc="random segments per probe")
+    fd_step: float = _f(1e-6, gt=0.0, doc="relative central-difference step")
+    seed: int = _f(0, ge=0)
+
+
+@dataclass(frozen=True)
+class GradcheckConfig:
+    """Kind `gradcheck`: d(loss(render))/d(TF) against central finite differences."""
+
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    formulas: tuple[str, ...] = _f(FORMULAS, choices=FORMULAS, nonempty=True)
+    n_slices: int = _f(16, ge=2)
+    directions: int = _f(4, ge=1, doc="random directions per case")
+    fd_step: float = _f(1e-5, gt=0.0, doc="central-difference step relative to |theta|")
+    tolerance: float = _f(1e-5, gt=0.0, doc="pass if the relative error is below this")
+    seed: int = _f(0, ge=0)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Kind `fit`: targets rendered from a known TF, then `jaxvr.fit` from a flat start."""
+
+    solver: str = _f("adam")
+    method: str = _f("frustum", choices=METHODS)
+    formula: str = _f("kraus", choices=("kraus", "engel"))
+    n_slices: int = _f(32, ge=2)
+    n_views: int = _f(4, ge=1)
+    tf_resolution: int = _f(16, ge=2, doc="bins per axis of the fitted grid TF")
+    loss: str = _f("l2")
+    max_steps: int = _f(100, ge=1)
+    learning_rate: float = _f(0.05, gt=0.0)
+    smoothness: float = _f(0.0, ge=0.0, doc="weight of the smoothness regulariser")
+    validation_views: int = _f(2, ge=0)
+    checkpoint_every: int = _f(25, ge=1)
+
+
+KINDS = ("render", "time_vs_error", "stability", "gradcheck", "fit")
+# which sections each kind reads (besides the common keys)
+KIND_SECTIONS = {
+    "render": ("scene", "render"),
+    "time_vs_error": ("time_vs_error",),
+    "stability": ("stability",),
+    "gradcheck": ("scene", "gradcheck"),
+    "fit": ("scene", "fit"),
+}
+_SECTION_TYPES = {"scene": SceneConfig, "render": RenderConfig,
+                  "time_vs_error": TimeVsErrorConfig, "stability": StabilityConfig,
+                  "gradcheck": GradcheckConfig, "fit": FitConfig}
+
+
+@dataclass(frozen=True)
+class Config:
+    """One experiment: its `kind`, a `name` for the run directory, and the kind's sections."""
+
+    kind: str = _f(choices=KINDS)
+    name: str = _f("", doc="run directory prefix (default: the kind)")
+    description: str = _f("")
+    scene: SceneConfig | None = None
+    render: RenderConfig | None = None
+    time_vs_error: TimeVsErrorConfig | None = None
+    stability: StabilityConfig | None = None
+    gradcheck: GradcheckConfig | None = None
+    fit: FitConfig | None = None
+
+    @property
+    def run_name(self) -> str:
+        return self.name or self.kind
+
+
+# --------------------------------------------------------------------------------------------
+# the reader
+
+
+def _describe(tp, meta) -> str:
+    """'int >= 2', "one of 'a', 'b'", 'float > 0', ..."""
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    name = {int: "int", float: "float", str: "string", bool: "bool"}.get(tp, getattr(
+        tp, "__name__", str(tp)))
+    parts = []
+    if meta.get("ge") is not None:
+        parts.append(f">= {meta['ge']:g}" if isinstance(meta["ge"], float) else f">= {meta['ge']}")
+    if meta.get("gt") is not None:
+        parts.append(f"> {meta['gt']:g}" if isinstance(meta["gt"], float) else f"> {meta['gt']}")
+    if meta.get("le") is not None:
+        parts.append(f"<= {meta['le']:g}" if isinstance(meta["le"], float) else f"<= {meta['le']}")
+    return " ".join([name, " and ".join(parts)]) if parts else name
+
+
+def _scalar(tp, value, path: str, meta):
+    want = _describe(tp, meta)
+    bad = ConfigError(path, f"expected {want}, got {value!r}")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+    elif tp is float:
+        if isinstance(value, bool):
+            raise bad
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise bad from None
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad
+        value = float(value)
+    elif tp is str:
+        if not isinstance(value, str):
+            raise bad
+    else:  # pragma: no cover - schema error
+        raise TypeError(f"unsupported field type {tp}")
+    if meta.get("choices") and value not in meta["choices"]:
+        raise bad
+    if meta.get("ge") is not None and not value >= meta["ge"]:
+        raise bad
+    if meta.get("gt") is not None and not value > meta["gt"]:
+        raise bad
+    if meta.get("le") is not None and not value <= meta["le"]:
+        raise bad
+    return value
+
+
+def _value(tp, value, path: str, meta):
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _value(args[0], value, path, meta)
+    if origin is tuple:
+        (elem,) = [a for a in typing.get_args(tp) if a is not Ellipsis]
+        if not isinstance(value, (list, tuple)):  # a single value stands for a list of one
+            return (_value(elem, value, path, meta),)
+        if meta.get("nonempty") and not value:
+            raise ConfigError(path, f"expected a non-empty list of {_describe(elem, meta)}, "
+                                    "got []")
+        return tuple(_value(elem, v, f"{path}[{i}]", meta) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(tp):
+        return _dataclass(tp, value, path)
+    return _scalar(tp, value, path, meta)
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _dataclass(cls, data, path: str):
+    if dataclasses.is_dataclass(data) and isinstance(data, cls):
+        return data
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path, f"expected a mapping ({cls.__name__}), got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if not isinstance(key, str) or key not in fields:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(_join(path, str(key)),
+                              f"unknown key (known: {', '.join(sorted(fields))}){hint}")
+    kwargs = {}
+    for name, f in fields.items():
+        sub = _join(path, name)
+        if name in data:
+            kwargs[name] = _value(hints[name], data[name], sub, f.metadata)
+        elif f.default is dataclasses.MISSING:
+            raise ConfigError(sub, "missing required key")
+    return cls(**kwargs)
+
+
+def parse_config(data: Any) -> Config:
+    """Check a config mapping (as `yaml.safe_load` gives it) and return the frozen `Config`,
+    with the sections of its kind filled with defaults; raises `ConfigError`."""
+    if not isinstance(data, dict):
+        raise ConfigError("", f"a config must be a mapping, got {data!r}")
+    if "kind" not in data:
+        raise ConfigError("kind", f"missing required key (one of {', '.join(KINDS)})")
+    kind = _scalar(str, data["kind"], "kind", {"choices": KINDS})
+    wanted = KIND_SECTIONS[kind]
+    for section in _SECTION_TYPES:
+        if section in data and section not in wanted:
+            owner = [k for k, s in KIND_SECTIONS.items() if section in s]
+            raise ConfigError(section, f"section for kind {' or '.join(map(repr, owner))}, "
+                                       f"but kind is {kind!r}")
+    cfg = _dataclass(Config, data, "")
+    fill = {s: getattr(cfg, s) or _SECTION_TYPES[s]() for s in wanted}
+    cfg = dataclasses.replace(cfg, **fill)
+    _check_cross(cfg)
+    return cfg
+
+
+def _check_cross(cfg: Config) -> None:
+    """Checks that involve more than one key."""
+    if cfg.kind == "stability":
+        s = cfg.stability
+        if s.decade_hi <= s.decade_lo:
+            raise ConfigError("stability.decade_hi", f"expected int > decade_lo "
+                                                     f"({s.decade_lo}), got {s.decade_hi}")
+    if cfg.kind == "time_vs_error":
+        t = cfg.time_vs_error
+        for j, sc in enumerate(t.scenes):
+            for i, r in enumerate(t.tf_resolutions):
+                if sc.tf_resolution % r:
+                    raise ConfigError(f"time_vs_error.tf_resolutions[{i}]",
+                                      f"expected a divisor of time_vs_error.scenes[{j}]."
+                                      f"tf_resolution ({sc.tf_resolution}), got {r}")
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    """A copy of the config mapping `data` with `key.path=value` overrides applied (the value is
+    parsed as YAML). Missing intermediate mappings are created; the result is checked later."""
+    import copy
+
+    data = copy.deepcopy(data) if data is not None else {}
+    for item in overrides or ():
+        if "=" not in item:
+            raise ConfigError("", f"--set {item!r}: expected key.path=value")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ConfigError("", f"--set {item!r}: expected key.path=value")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as err:
+            raise ConfigError(key, f"--set value {raw!r} is not valid YAML ({err})") from None
+        parts = key.split(".")
+        node = data
+        for i, part in enumerate(parts):
+            here = ".".join(parts[: i + 1])
+            last = i == len(parts) - 1
+            if isinstance(node, list):  # scenes.0.size: an index into a list
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ConfigError(here, f"expected an index below {len(node)} into the "
+                                            f"list, got {part!r}")
+                part = int(part)
+            elif not isinstance(node, dict):
+                raise ConfigError(".".join(parts[:i]), f"expected a mapping to set {part!r} "
+                                                       f"in, got {node!r}")
+            if last:
+                node[part] = value
+            else:
+                if isinstance(node, dict) and node.get(part) is None:
+                    node[part] = {}
+                node = node[part]
+    return data
+
+
+def load_config(path, overrides=()) -> Config:
+    """Read a YAML config file, apply `--set`-style `overrides`, check it: a `Config`."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError("", f"cannot read config {path}: {err.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError("", f"{path} is not valid YAML: {err}") from None
+    if data is None:
+        data = {}
+    return parse_config(apply_overrides(data, overrides))
+
+
+def to_dict(cfg) -> dict:
+    """The resolved config as plain data (lists, not tuples; unused sections dropped)."""
+    def conv(x):
+        if dataclasses.is_dataclass(x):
+            return {f.name: conv(getattr(x, f.name)) for f in dataclasses.fields(x)
+                    if getattr(x, f.name) is not None}
+        if isinstance(x, tuple):
+            return [conv(v) for v in x]
+        return x
+    return conv(cfg)
+
+
+def to_yaml(cfg: Config) -> str:
+    """The resolved config as YAML (reads back with `load_config` to an equal `Config`)."""
+    return yaml.dump(to_dict(cfg), Dumper=_Dumper, sort_keys=False, width=100)
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block mappings, lists of scalars on one line."""
+
+
+def _represent_list(dumper, data):
+    flow = all(not isinstance(v, (list, dict)) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
+
+
+def config_hash(cfg: Config) -> str:
+    """A short stable hash of the resolved config (8 hex digits)."""
+    blob = json.dumps(to_dict(cfg), sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:8]

@@ -1,0 +1,32 @@
+"""Experiment kinds: one module each, `run(ctx, config) -> {"title", "summary"}`."""
+
+from __future__ import annotations
+
+
+def _render(ctx, cfg):
+    from .render import run
+    return run(ctx, cfg)
+
+
+def _time_vs_error(ctx, cfg):
+    from .time_vs_error import run
+    return run(ctx, cfg)
+
+
+def _stability(ctx, cfg):
+    from .stability import run
+    return run(ctx, cfg)
+
+
+def _gradcheck(ctx, cfg):
+    from .gradcheck import run
+    return run(ctx, cfg)
+
+
+def _fit(ctx, cfg):
+    from .fit import run
+    return run(ctx, cfg)
+
+
+KIND_FUNCTIONS = {"render": _render, "time_vs_error": _time_vs_error, "stability": _stability,
+                  "gradcheck": _gradcheck, "fit": _fit}

@@ -1,0 +1,79 @@
+"""Shared pieces of the experiment kinds: timing, error figures, images for plots."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import jax
+import numpy as np
+
+
+def timed(fn, repeats: int):
+    """Call `fn()` once (compile + run), then `repeats` times; every result is waited for
+    (`block_until_ready`). Returns `(last result, {"first_call_s", "run_s" (median of the
+    repeats), "compile_s" (first call minus the median, >= 0), "runs_s" (all)})`."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(int(repeats)):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t0)
+    med = statistics.median(runs) if runs else first
+    return out, {"first_call_s": first, "run_s": med, "compile_s": max(first - med, 0.0),
+                 "runs_s": runs}
+
+
+def errors(img, ref) -> dict:
+    """RMSE, max abs, PSNR (peak 1) over RGBA, and NaN/Inf counts, of `img` against `ref`."""
+    a = np.asarray(img, np.float64)
+    r = np.asarray(ref, np.float64)
+    bad = int(np.sum(~np.isfinite(a)))
+    d = np.where(np.isfinite(a), a, 0.0) - r
+    rmse = float(np.sqrt(np.mean(d * d)))
+    return {"rmse": rmse, "max_abs": float(np.max(np.abs(d))),
+            "psnr_db": float(20 * np.log10(1.0 / rmse)) if rmse > 0 else float("inf"),
+            "non_finite": bad}
+
+
+def display(rgba, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+    """sRGB `(H, W, 3)` in [0, 1] of a premultiplied linear image over `background`."""
+    import jaxvr.io
+
+    a = np.nan_to_num(np.asarray(rgba, np.float64))
+    rgb = a[..., :3] + (1.0 - a[..., 3:4]) * np.asarray(background)
+    return jaxvr.io.srgb_encode(np.clip(rgb, 0, 1))
+
+
+def error_image(img, ref, scale: float = 10.0) -> np.ndarray:
+    """`scale x |img - ref|` (max over channels) as an opaque grey RGBA image."""
+    d = np.max(np.abs(np.nan_to_num(np.asarray(img, np.float64)) - np.asarray(ref)), axis=-1)
+    g = np.clip(scale * d, 0, 1)
+    return np.stack([g, g, g, np.ones_like(g)], axis=-1).astype(np.float32)
+
+
+def figure(*, figsize=(6.0, 4.0)):
+    """A matplotlib `Figure` not tied to pyplot (no global backend state)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained")
+
+
+def valid_combos(methods, formulas, lookups=("linear",)):
+    """(method, formula, lookup) triples the renderer accepts: `post` has no formula (shown as
+    "-"), `exact` is segment only."""
+    out = []
+    for m in methods:
+        for lk in lookups:
+            if m == "post":
+                out.append((m, "-", lk))
+                continue
+            for f in formulas:
+                if f == "exact" and m != "segment":
+                    continue
+                if f == "exact" and lk == "nearest":
+                    continue
+                out.append((m, f, lk))
+    return list(dict.fromkeys(out))
