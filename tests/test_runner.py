@@ -1,0 +1,288 @@
+"""jaxvr.runner: the config schema and its errors, run directories, resuming, the kinds."""
+
+import hashlib
+import os
+import subprocess
+import sys
+from dataclasses import FrozenInstanceError
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import jaxvr
+from jaxvr import runner
+from jaxvr.runner import ConfigError, RunDirError
+from jaxvr.runner.config import apply_overrides, parse_config
+
+TINY_RENDER = {
+    "kind": "render",
+    "name": "tiny",
+    "scene": {"name": "marschner_lobb", "size": 8, "image_size": 8, "tf_resolution": 8},
+    "render": {"methods": ["post", "segment"], "n_slices": [4, 6], "reference_subpixels": 1,
+               "repeats": 1},
+}
+
+
+def tree_digest(d: Path) -> dict:
+    """Every file under `d` -> sha256 of its bytes."""
+    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+# ------------------------------------------------------------------------------- config errors
+
+@pytest.mark.parametrize("data, overrides, message", [
+    # unknown key (with a suggestion)
+    ({"kind": "render", "render": {"nslices": 8}}, (),
+     "render.nslices: unknown key (known: formulas, lookups, methods, n_slices, "
+     "reference_subpixels, repeats); did you mean 'n_slices'?"),
+    # wrong type
+    ({"kind": "render", "scene": {"size": "big"}}, (),
+     "scene.size: expected int >= 4, got 'big'"),
+    # a bool is not an int
+    ({"kind": "render", "render": {"repeats": True}}, (),
+     "render.repeats: expected int >= 1, got True"),
+    # out of range (scalar for a list key)
+    ({"kind": "render", "render": {"n_slices": 0}}, (),
+     "render.n_slices: expected int >= 2, got 0"),
+    # out of range, one list element
+    ({"kind": "render", "render": {"n_slices": [8, 1]}}, (),
+     "render.n_slices[1]: expected int >= 2, got 1"),
+    # not one of the choices
+    ({"kind": "render", "render": {"methods": ["post", "ray"]}}, (),
+     "render.methods[1]: expected one of 'post', 'segment', 'frustum', got 'ray'"),
+    ({"kind": "rendr"}, (),
+     "kind: expected one of 'render', 'time_vs_error', 'stability', 'gradcheck', 'fit', "
+     "got 'rendr'"),
+    # float range, and a non-numeric string for a float
+    ({"kind": "stability", "stability": {"eps": [1e-3, 2.0]}}, (),
+     "stability.eps[1]: expected float >= 0 and <= 1, got 2.0"),
+    ({"kind": "stability", "stability": {"fd_step": "tiny"}}, (),
+     "stability.fd_step: expected float > 0, got 'tiny'"),
+    # an empty list where one is needed
+    ({"kind": "render", "render": {"methods": []}}, (),
+     "render.methods: expected a non-empty list of one of 'post', 'segment', 'frustum', got []"),
+    # a section where a mapping is expected
+    ({"kind": "render", "scene": 3}, (), "scene: expected a mapping (SceneConfig), got 3"),
+    # nested list of sections
+    ({"kind": "time_vs_error", "time_vs_error": {"scenes": [{"name": "marschner_lobb"},
+                                                            {"nme": "x"}]}}, (),
+     "time_vs_error.scenes[1].nme: unknown key (known: downsample, dtype, image_size, name, "
+     "size, tf_resolution); did you mean 'name'?"),
+    # missing kind
+    ({"name": "x"}, (), "kind: missing required key (one of render, time_vs_error, stability, "
+                        "gradcheck, fit)"),
+    # the section of another kind
+    ({"kind": "render", "gradcheck": {"directions": 2}}, (),
+     "gradcheck: section for kind 'gradcheck', but kind is 'render'"),
+    # cross-key checks
+    ({"kind": "stability", "stability": {"decade_lo": 3, "decade_hi": 2}}, (),
+     "stability.decade_hi: expected int > decade_lo (3), got 2"),
+    ({"kind": "time_vs_error", "time_vs_error": {"tf_resolutions": [48]}}, (),
+     "time_vs_error.tf_resolutions[0]: expected a divisor of time_vs_error.scenes[0]."
+     "tf_resolution (256), got 48"),
+    # the same errors through --set
+    ({"kind": "render"}, ("render.n_slices=0",), "render.n_slices: expected int >= 2, got 0"),
+    ({"kind": "render"}, ("scene.szie=8",),
+     "scene.szie: unknown key (known: downsample, dtype, image_size, name, size, "
+     "tf_resolution); did you mean 'size'?"),
+    # malformed --set
+    ({"kind": "render"}, ("render.n_slices",), "--set 'render.n_slices': expected key.path=value"),
+    ({"kind": "render"}, ("render..x=1",), "--set 'render..x=1': expected key.path=value"),
+    ({"kind": "render", "scene": {"size": 8}}, ("scene.size.x=1",),
+     "scene.size: expected a mapping to set 'x' in, got 8"),
+    ({"kind": "time_vs_error", "time_vs_error": {"scenes": [{"name": "two_field"}]}},
+     ("time_vs_error.scenes.3.size=8",),
+     "time_vs_error.scenes.3: expected an index below 1 into the list, got '3'"),
+    ({"kind": "render"}, ("render.n_slices=[8",),
+     None),  # invalid YAML: message starts with the key, checked below
+    # the top level must be a mapping
+    ([1, 2], (), "a config must be a mapping, got [1, 2]"),
+])
+def test_config_error_messages(data, overrides, message):
+    with pytest.raises(ConfigError) as err:
+        parse_config(apply_overrides(data, overrides) if isinstance(data, dict) else data)
+    if message is None:
+        assert str(err.value).startswith("render.n_slices: --set value '[8' is not valid YAML")
+    else:
+        assert str(err.value) == message
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"^cannot read config .*missing.yaml: No such file"):
+        runner.load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("kind: render\nscene: [unclosed\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml is not valid YAML"):
+        runner.load_config(bad)
+
+
+def test_config_is_frozen_typed_and_round_trips(tmp_path):
+    cfg = parse_config(apply_overrides({"kind": "stability"},
+                                       ["stability.eps=1e-3", "stability.table_sizes=64"]))
+    assert cfg.stability.eps == (1e-3,)  # YAML 1.1 reads 1e-3 as a string: accepted as float
+    assert cfg.stability.table_sizes == (64,)  # a scalar for a list
+    with pytest.raises(FrozenInstanceError):
+        cfg.kind = "render"
+    for kind in runner.KINDS:
+        c = parse_config({"kind": kind})
+        p = tmp_path / f"{kind}.yaml"
+        p.write_text(runner.to_yaml(c))
+        assert runner.load_config(p) == c
+        assert runner.config_hash(runner.load_config(p)) == runner.config_hash(c)
+
+
+@pytest.mark.parametrize("path", sorted(Path(__file__).parents[1].glob("configs/*.yaml")),
+                         ids=lambda p: p.name)
+def test_shipped_configs_are_valid(path):
+    cfg = runner.load_config(path)
+    assert cfg.kind in runner.KINDS
+
+
+# ------------------------------------------------------------------------------- run dirs
+
+def test_run_dirs_are_never_reused(tmp_path):
+    a = runner.rundir.create_run_dir(tmp_path, "x", "abcd1234")
+    b = runner.rundir.create_run_dir(tmp_path, "x", "abcd1234")
+    assert a != b and a.is_dir() and b.is_dir()
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A complete tiny render run: (workdir, run_dir, digest of its files)."""
+    work = tmp_path_factory.mktemp("runs")
+    cfg = parse_config(TINY_RENDER)
+    d = runner.run(cfg, work, progress=False)
+    return work, d, tree_digest(d)
+
+
+def test_run_writes_everything(tiny_run):
+    _, d, _ = tiny_run
+    for f in ("config.yaml", "environment.json", "status.json", "metrics.json", "index.html",
+              "images/reference.exr", "images/reference.png", "plots/side_by_side.png",
+              "plots/convergence.png", "tables/render_errors.md", "tables/render_errors.csv",
+              "units/reference.json", "units/post.none.linear.s4.json"):
+        assert (d / f).is_file(), f
+    st = runner.read_status(d)
+    assert st["state"] == "complete" and st["units_computed"] == 5 and st["units_reused"] == 0
+    assert runner.load_config(d / "config.yaml") == parse_config(TINY_RENDER)
+    env = runner.read_json(d / "environment.json")
+    assert env["packages"]["jax"] == jax_version() and env["devices"]
+    metrics = runner.read_json(d / "metrics.json")
+    (table,) = metrics["tables"]
+    assert [r[:4] for r in table["rows"]] == [
+        ["post", "-", "linear", 4], ["post", "-", "linear", 6],
+        ["segment", "kraus", "linear", 4], ["segment", "kraus", "linear", 6]]
+    assert all(np.isfinite(r[4]) and r[4] < 0.5 for r in table["rows"])
+    img = jaxvr.io.read_exr(d / "images" / "segment.kraus.linear.s6.exr")
+    assert img.shape == (8, 8, 4) and img.dtype == np.float32
+    assert not list(d.rglob("*.tmp")) and not (d / ".lock").exists()
+
+
+def jax_version():
+    import importlib.metadata
+    return importlib.metadata.version("jax")
+
+
+def test_a_complete_run_is_never_written_again(tiny_run):
+    work, d, digest = tiny_run
+    # the same config again: a new directory, the old one untouched
+    d2 = runner.run(parse_config(TINY_RENDER), work, progress=False)
+    assert d2 != d and runner.read_status(d2)["state"] == "complete"
+    assert tree_digest(d) == digest
+    # resuming a complete run changes nothing
+    assert runner.resume(d) == d
+    assert tree_digest(d) == digest
+    with pytest.raises(RunDirError, match="is complete; it is never written again"):
+        runner._execute(d, parse_config(TINY_RENDER), progress=False)
+    assert tree_digest(d) == digest
+
+
+def test_a_killed_run_resumes_without_recomputing(tmp_path, monkeypatch):
+    from jaxvr.runner.kinds import render as render_kind
+
+    real = render_kind.timed
+    calls = []
+
+    def dying(fn, repeats):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("simulated kill")
+        return real(fn, repeats)
+
+    monkeypatch.setattr(render_kind, "timed", dying)
+    cfg = parse_config(TINY_RENDER)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(cfg, tmp_path, progress=False)
+    (d,) = tmp_path.iterdir()
+    st = runner.read_status(d)
+    assert st["state"] == "failed" and "simulated kill" in st["error"]
+    assert st["units_computed"] == 3  # reference + 2 variants
+    done = sorted(p.name for p in (d / "units").iterdir())
+    assert done == ["post.none.linear.s4.json", "post.none.linear.s6.json", "reference.json"]
+    before = {n: (d / "units" / n).read_bytes() for n in done}
+    assert not (d / ".lock").exists() and (d / "index.html").exists()
+
+    calls.clear()
+    monkeypatch.setattr(render_kind, "timed", lambda fn, r: (calls.append(1), real(fn, r))[1])
+    # re-running the same config with the same workdir picks the unfinished run up
+    assert runner.run(cfg, tmp_path, progress=False) == d
+    st = runner.read_status(d)
+    assert st["state"] == "complete" and st["attempts"] == 2
+    assert st["units_computed"] == 2 and st["units_reused"] == 3 and len(calls) == 2
+    assert {n: (d / "units" / n).read_bytes() for n in done} == before
+    assert len(list(tmp_path.iterdir())) == 1
+
+
+def test_resume_by_directory_and_the_lock(tmp_path, monkeypatch):
+    from jaxvr.runner.kinds import render as render_kind
+
+    def boom(fn, repeats):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(render_kind, "timed", boom)
+    cfg = parse_config({**TINY_RENDER, "render": {**TINY_RENDER["render"], "n_slices": [4]}})
+    with pytest.raises(RuntimeError, match="boom"):
+        runner.run(cfg, tmp_path, progress=False)
+    (d,) = tmp_path.iterdir()
+    monkeypatch.undo()
+    # a live process holds the lock: refused
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (d / ".lock").write_text(str(sleeper.pid))
+        with pytest.raises(RunDirError, match=f"is in use by process {sleeper.pid}"):
+            runner.resume(d, progress=False)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    # its owner is dead now (a killed run): the lock is taken over
+    assert runner.resume(d, progress=False) == d
+    assert runner.read_status(d)["state"] == "complete"
+    # a directory that is not a run
+    with pytest.raises(RunDirError, match="is not a jaxvr run directory"):
+        runner.resume(tmp_path)
+    # an edited config is refused
+    os.chmod(d / "config.yaml", 0o644)
+    cfg_text = (d / "config.yaml").read_text().replace("repeats: 1", "repeats: 2")
+    (d / "config.yaml").write_text(cfg_text)
+    with pytest.raises(RunDirError, match="does not match the hash in status.json"):
+        runner.resume(d)
+
+
+def test_index_html_links_only_existing_relative_files(tiny_run):
+    import re
+
+    _, d, _ = tiny_run
+    page = (d / "index.html").read_text()
+    links = re.findall(r'(?:src|href)="?([^" >]+)', page)
+    assert links
+    for link in links:
+        assert not link.startswith(("/", "http:", "https:", "file:")), link
+        assert (d / link).is_file(), link
+
+
+def test_yaml_of_a_run_is_safe_load_able(tiny_run):
+    _, d, _ = tiny_run
+    assert yaml.safe_load((d / "config.yaml").read_text())["kind"] == "render"
