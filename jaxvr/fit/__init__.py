@@ -1,0 +1,42 @@
+"""Fitting transfer functions to target images: losses, regularisers, the solver table and
+the `fit` loop (DESIGN §3, last stage: image vs target -> loss -> optimistix / jaxopt -> TF)."""
+
+from ._fit import (
+    STATUSES,
+    FitResult,
+    fit,
+    image_metrics,
+    load_checkpoint,
+    save_checkpoint,
+    tf_error,
+    to_bounded,
+)
+from ._objective import (
+    LOSSES,
+    REGULARIZERS,
+    AbstractRegularizer,
+    Laplacian,
+    Objective,
+    Sparsity,
+    TotalVariation,
+)
+from ._solvers import SOLVERS
+
+__all__ = [
+    "LOSSES",
+    "REGULARIZERS",
+    "SOLVERS",
+    "STATUSES",
+    "AbstractRegularizer",
+    "FitResult",
+    "Laplacian",
+    "Objective",
+    "Sparsity",
+    "TotalVariation",
+    "fit",
+    "image_metrics",
+    "load_checkpoint",
+    "save_checkpoint",
+    "tf_error",
+    "to_bounded",
+]

@@ -1,0 +1,632 @@
+"""`fit`: fit a transfer function to target views, step by step, with progress, checkpoints,
+resume, Ctrl-C handling, and the metrics a fit is judged by.
+
+The loop runs in Python around two compiled functions (the solver's `init` and one `step`,
+compiled ahead of time so compile time is reported apart and reused between fits with the
+same static configuration and shapes). After each step the loss is read back (one scalar), the
+best iterate is kept, a tqdm bar shows step and loss, and every `checkpoint_every` steps the
+parameters *and the solver state* are written atomically (`np.savez` to a temporary file in
+the same directory, then `os.replace`), so `resume=` continues with exactly the steps an
+uninterrupted run would have taken.
+"""
+
+import collections
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ..camera import Camera
+from ..integrals import box_mean, integral_table
+from ..preintegrate import DEFAULT_EPS
+from ..render import METHODS
+from ..tf._base import AbstractTF
+from ..tf.gaussian import GaussianMixture
+from ..tf.grid import Grid
+from ..tf.piecewise import PiecewiseLinear
+from ..volume import Volume
+from ._objective import (
+    LEAST_SQUARES_LOSSES,
+    LOSSES,
+    Objective,
+    as_batched_camera,
+    as_regularizers,
+    check_masks,
+    check_views,
+    check_weights,
+    composite,
+    load_targets,
+)
+from ._solvers import BOUNDED_SOLVERS, CONVERGED, FAILED, make_driver
+
+STATUSES = ("converged", "max_steps", "failed", "nonfinite", "interrupted", "stopped")
+CHECKPOINT_FORMAT = "jaxvr.fit/1"
+
+
+# --------------------------------------------------------------------------------------------
+# result
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FitResult:
+    """The outcome of `fit`.
+
+    - `tf`: the fitted TF (the best iterate: lowest objective seen); `params`: its raw
+      parameter arrays (`eqx.partition(tf, eqx.is_inexact_array)[0]`).
+    - `status`: one of `STATUSES`: `"converged"` (the solver's own test), `"max_steps"`,
+      `"failed"` (the solver reported a failure, see `message`), `"nonfinite"` (NaN/Inf in the
+      parameters or loss: the best finite iterate is returned), `"interrupted"` (Ctrl-C; see
+      `checkpoint`), `"stopped"` (the callback asked to stop). A failure is a status, never an
+      exception. `message`: a sentence saying what happened.
+    - `steps`: solver steps taken in total (including those before a resume); `best_step`.
+    - `loss`: the objective at `tf`; `history`: `{"loss": (steps,)}` objective per step (and
+      `"grad_norm"` `(steps,)` with `track_gradients=True`; NaN/Inf where non-finite).
+    - `timings`: seconds: `compile` (ahead-of-time compile of init and step, 0 when reused),
+      `init`, `run` (all steps), `per_step`, `metrics`, `total`.
+    - `renders` `(N, H, W, 4)` at the training views; `val_renders` `(M, H, W, 4)` at the
+      validation views (or None), NumPy float32.
+    - `metrics`: `train_psnr`, `train_ssim` and, with validation views, `val_psnr`, `val_ssim`
+      (dB / SSIM pooled over views; per-view arrays `(N,)` under `*_per_view`), computed with
+      scikit-image on the compared channels (RGBA, or RGB over the background for `*_over`).
+    - `tf_error`: with `ground_truth_tf`, relative RMS errors of `tau` and `tau*c` against the
+      ground truth's exact bin means, over all bins and weighted by how many voxels fall in
+      each bin (`*_occupied`: the part of the TF the data can determine); else None.
+    - `checkpoint`: the last checkpoint written (path) or None.
+    """
+
+    tf: AbstractTF
+    params: Any
+    status: str
+    message: str
+    solver: str
+    steps: int
+    best_step: int
+    loss: float
+    history: dict
+    timings: dict
+    renders: np.ndarray = dataclasses.field(repr=False)
+    val_renders: np.ndarray | None = dataclasses.field(repr=False)
+    metrics: dict
+    tf_error: dict | None
+    checkpoint: str | None
+
+    @property
+    def converged(self) -> bool:
+        """True when the solver's own convergence test stopped the fit."""
+        return self.status == "converged"
+
+    def summary(self) -> str:
+        """A few lines: status, steps, loss, PSNR/SSIM, TF error and timings."""
+        m = self.metrics
+        lines = [f"{self.solver}: {self.status} after {self.steps} steps "
+                 f"(best {self.best_step}), loss {self.loss:.4g} -- {self.message}"]
+        psnr = [f"train PSNR {m['train_psnr']:.2f} dB, SSIM {m['train_ssim']:.4f}"]
+        if "val_psnr" in m:
+            psnr.append(f"validation PSNR {m['val_psnr']:.2f} dB, SSIM {m['val_ssim']:.4f}")
+        lines.append("; ".join(psnr))
+        if self.tf_error:
+            lines.append("TF error: " + ", ".join(f"{k} {v:.3g}" for k, v in
+                                                   self.tf_error.items()))
+        t = self.timings
+        lines.append(f"time: compile {t['compile']:.1f} s, run {t['run']:.1f} s "
+                     f"({t['per_step']:.3f} s/step), total {t['total']:.1f} s")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# compiled pieces (ahead of time, cached on the static configuration and the shapes)
+
+
+@eqx.filter_jit
+def _init(driver, objective, y):
+    return driver.init(objective, y)
+
+
+@eqx.filter_jit
+def _step(driver, objective, y, state):
+    return driver.step(objective, y, state)
+
+
+@eqx.filter_jit
+def _value_and_grad_norm(objective, y):
+    loss, g = jax.value_and_grad(objective.loss_value)(y)
+    leaves = jax.tree_util.tree_leaves(g)
+    return loss, jnp.sqrt(sum(jnp.sum(x * x) for x in leaves))
+
+
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+_COMPILED_MAX = 32
+
+
+def _cache_key(fn, args):
+    dyn, stat = eqx.partition(args, eqx.is_array)
+    stat_leaves, stat_def = jax.tree_util.tree_flatten(stat)
+    dyn_leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
+    avals = tuple((tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+                  for x in dyn_leaves)
+    key = (fn, stat_def, tuple(stat_leaves), dyn_def, avals)
+    hash(key)
+    return key
+
+
+def _compiled(fn, *args):
+    """`(compiled, seconds)`: `fn.lower(*args).compile()`, reused for equal static parts and
+    shapes (seconds 0 then)."""
+    try:
+        key = _cache_key(fn, args)
+    except TypeError:  # an unhashable static leaf: compile, do not cache
+        key = None
+    if key is not None and key in _COMPILED:
+        _COMPILED.move_to_end(key)
+        return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    dt = time.perf_counter() - t0
+    if key is not None:
+        _COMPILED[key] = compiled
+        while len(_COMPILED) > _COMPILED_MAX:
+            _COMPILED.popitem(last=False)
+    return compiled, dt
+
+
+# --------------------------------------------------------------------------------------------
+# checkpoints
+
+
+def _leaves(tree) -> list[np.ndarray]:
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def save_checkpoint(path, *, y, state, step: int, history: dict, best_y, best_loss: float,
+                    best_step: int, meta: dict) -> str:
+    """Write a fit checkpoint atomically (`np.savez` to a temporary file, then `os.replace`):
+    raw parameter leaves, solver-state leaves, best iterate, step and history `(steps,)`."""
+    path = os.fspath(path)
+    arrays = {"format": np.asarray(CHECKPOINT_FORMAT), "meta": np.asarray(json.dumps(meta)),
+              "step": np.asarray(step), "best_loss": np.asarray(best_loss),
+              "best_step": np.asarray(best_step)}
+    for i, x in enumerate(_leaves(y)):
+        arrays[f"param_{i}"] = x
+    for i, x in enumerate(_leaves(best_y)):
+        arrays[f"best_param_{i}"] = x
+    for i, x in enumerate(_leaves(state)):
+        arrays[f"state_{i}"] = x
+    for k, v in history.items():
+        arrays[f"history_{k}"] = np.asarray(v, np.float64)
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".jaxvr-ckpt-", suffix=".npz", dir=d)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path) -> dict:
+    """Read a checkpoint written by `fit`: `{"meta", "step", "params", "state", "best_params",
+    "best_loss", "best_step", "history"}` (leaves as NumPy lists, history `(steps,)` arrays)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"resume: checkpoint {path} does not exist")
+    with np.load(path, allow_pickle=False) as z:
+        if "format" not in z or str(z["format"]) != CHECKPOINT_FORMAT:
+            raise ValueError(f"resume: {path} is not a jaxvr fit checkpoint")
+        keys = list(z.keys())
+
+        def group(prefix):
+            idx = sorted(int(k[len(prefix):]) for k in keys if k.startswith(prefix)
+                         and k[len(prefix):].isdigit())
+            return [z[f"{prefix}{i}"] for i in idx]
+
+        return {
+            "meta": json.loads(str(z["meta"])), "step": int(z["step"]),
+            "params": group("param_"), "state": group("state_"),
+            "best_params": group("best_param_"), "best_loss": float(z["best_loss"]),
+            "best_step": int(z["best_step"]),
+            "history": {k[len("history_"):]: z[k] for k in keys if k.startswith("history_")},
+        }
+
+
+def _restore(template, leaves, what: str):
+    t_leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(t_leaves) != len(leaves):
+        raise ValueError(f"resume: checkpoint has {len(leaves)} {what} arrays, this fit has "
+                         f"{len(t_leaves)}")
+    out = []
+    for t, x in zip(t_leaves, leaves, strict=True):
+        if tuple(t.shape) != tuple(x.shape):
+            raise ValueError(f"resume: {what} array of shape {x.shape} in the checkpoint, "
+                             f"{tuple(t.shape)} in this fit")
+        out.append(jnp.asarray(x, dtype=t.dtype))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+# --------------------------------------------------------------------------------------------
+# metrics
+
+
+def _win_size(h: int, w: int) -> int:
+    s = min(7, h, w)
+    return s if s % 2 == 1 else s - 1
+
+
+def image_metrics(renders: np.ndarray, targets: np.ndarray) -> dict:
+    """PSNR (dB, peak 1) and SSIM (scikit-image) of renders vs targets `(N, H, W, C)`:
+    pooled over views (`psnr` from the mean squared error of all views) and per view `(N,)`."""
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    r = np.asarray(renders, np.float64)
+    t = np.asarray(targets, np.float64)
+    mse = float(np.mean((r - t) ** 2))
+    psnr = math.inf if mse == 0 else -10 * math.log10(mse)
+    h, w = t.shape[1:3]
+    ws = _win_size(h, w)
+    per_psnr, per_ssim = [], []
+    for a, b in zip(r, t, strict=True):
+        if np.array_equal(a, b):
+            per_psnr.append(math.inf)
+        else:
+            per_psnr.append(float(peak_signal_noise_ratio(b, a, data_range=1.0)))
+        if ws >= 3:
+            per_ssim.append(float(structural_similarity(b, a, data_range=1.0, channel_axis=-1,
+                                                        win_size=ws)))
+        else:
+            per_ssim.append(math.nan)
+    return {"psnr": psnr, "ssim": float(np.mean(per_ssim)),
+            "psnr_per_view": np.asarray(per_psnr), "ssim_per_view": np.asarray(per_ssim)}
+
+
+def tf_error(fitted: AbstractTF, truth, *, volume: Volume | None = None) -> dict:
+    """Relative RMS error of the fitted table against `truth` (a TF or `TFTable`): the
+    ground truth's exact mean over each fitted bin (`box_mean` of its integral table) vs the
+    fitted `(tau, tau*c)` `(R..., 4)`, normalised by the ground truth's largest `tau`. With
+    `volume`, also weighted by the fraction of voxels whose values fall in each bin
+    (`*_occupied`)."""
+    ft = fitted.table()
+    gt = integral_table(truth)
+    edges = [np.linspace(lo, hi, r + 1) for (lo, hi), r in zip(ft.domain, ft.shape, strict=True)]
+    lo = np.stack(np.meshgrid(*[e[:-1] for e in edges], indexing="ij"), axis=-1)
+    hi = np.stack(np.meshgrid(*[e[1:] for e in edges], indexing="ij"), axis=-1)
+    dt = gt.table.dtype
+    g = np.asarray(box_mean(gt, jnp.asarray(lo, dt), jnp.asarray(hi, dt)), np.float64)
+    f = np.concatenate([np.asarray(ft.tau, np.float64)[..., None],
+                        np.asarray(ft.tau_c, np.float64)], axis=-1)
+    scale = float(np.max(g[..., 0]))
+    scale = scale if scale > 0 else 1.0
+    err = (f - g) / scale
+    out = {"tau_rmse": float(np.sqrt(np.mean(err[..., 0] ** 2))),
+           "tau_c_rmse": float(np.sqrt(np.mean(err[..., 1:] ** 2)))}
+    if volume is not None:
+        samples = np.asarray(volume.fields, np.float64).reshape(volume.n_fields, -1).T
+        clipped = [np.clip(samples[:, i], e[0], e[-1]) for i, e in enumerate(edges)]
+        counts, _ = np.histogramdd(np.stack(clipped, axis=-1), bins=edges)
+        w = counts / counts.sum()
+        out["tau_rmse_occupied"] = float(np.sqrt(np.sum(w * err[..., 0] ** 2)))
+        out["tau_c_rmse_occupied"] = float(np.sqrt(np.sum(w[..., None] * err[..., 1:] ** 2) / 3))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# parameterisation for the bounded solvers
+
+
+def to_bounded(tf: AbstractTF) -> AbstractTF:
+    """The same TF with `parameterization="bounded"` (physical values as raw parameters, box
+    bounds from `bounds()`), for jaxopt's box-constrained solvers. Grid, GaussianMixture and
+    PiecewiseLinear convert; bounded TFs are returned as they are."""
+    if getattr(tf, "parameterization", "bounded") == "bounded":
+        return tf
+    if isinstance(tf, Grid):
+        tau = jax.nn.softplus(tf.raw_tau)
+        c = jax.nn.sigmoid(tf.raw_color)
+        return Grid(tau, c, tf.domain, parameterization="bounded")
+    if isinstance(tf, GaussianMixture):
+        l = np.asarray(tf.scale_tril(), np.float64)
+        cov = l @ np.swapaxes(l, -1, -2)
+        amp = np.asarray(jax.nn.softplus(tf.raw_amplitude), np.float64)
+        col = np.asarray(jax.nn.sigmoid(tf.raw_color), np.float64)
+        return GaussianMixture(tf.means, cov, amp, col, domain=tf.domain,
+                               resolution=tf.resolution, parameterization="bounded")
+    if isinstance(tf, PiecewiseLinear):
+        pos = np.asarray(tf.positions(), np.float64)
+        return PiecewiseLinear(pos, np.asarray(jax.nn.softplus(tf.raw_tau), np.float64),
+                               np.asarray(jax.nn.sigmoid(tf.raw_color), np.float64),
+                               domain=tf.domain, resolution=tf.resolution,
+                               parameterization="bounded", dtype=tf.raw_tau.dtype)
+    raise ValueError(f"solvers {BOUNDED_SOLVERS} need a TF with parameterization='bounded'; "
+                     f"cannot convert a {type(tf).__name__} automatically")
+
+
+# --------------------------------------------------------------------------------------------
+# fit
+
+
+def _status_of(result) -> tuple[str, str]:
+    """(status, message) for a failed optimistix step."""
+    if result is None:
+        return "nonfinite", "the parameters or the loss became NaN/Inf"
+    if bool(result == optx.RESULTS.nonfinite):
+        return "nonfinite", "the parameters became NaN/Inf: " + optx.RESULTS[result]
+    return "failed", optx.RESULTS[result]
+
+
+def fit(
+    volume: Volume,
+    cameras: Camera,
+    targets,
+    tf: AbstractTF,
+    *,
+    solver="lm",
+    method: str = "frustum",
+    formula: str = "kraus",
+    n_slices: int | None = None,
+    slice_distance: float | None = None,
+    eps: float = DEFAULT_EPS,
+    render_options: dict | None = None,
+    surfaceness=None,
+    shading=None,
+    loss: str = "l2",
+    background=(1.0, 1.0, 1.0),
+    regularizers=None,
+    weights=None,
+    masks=None,
+    max_steps: int = 100,
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    solver_options: dict | None = None,
+    checkpoint=None,
+    checkpoint_every: int = 10,
+    resume=None,
+    progress: bool = True,
+    callback: Callable | None = None,
+    track_gradients: bool = False,
+    validation=None,
+    ground_truth_tf=None,
+) -> FitResult:
+    """Fit the TF `tf` so that renders of `volume` seen by `cameras` match `targets`.
+
+    **Views.** `cameras`: a batched `Camera` of N views (`jaxvr.orbit`, `stack_cameras`), one
+    camera, or a list. `targets`: premultiplied linear RGBA `(N, H, W, 4)` (or `(H, W, 4)` for
+    one view), or EXR paths (`jaxvr.io.read_exr`). `masks` `(N, H, W)` in [0, 1] select pixels,
+    `weights` `(N,)` weight views. `validation=(cameras, targets)`: held-out views, rendered at
+    the end for PSNR/SSIM. Bad targets (wrong shape, NaN/Inf, count not matching the cameras)
+    raise `ValueError` naming the argument and the shapes.
+
+    **Rendering.** `method`, `formula`, `n_slices`/`slice_distance`, `eps`, `surfaceness`,
+    `shading` and `render_options` (any other `jaxvr.render` keyword) are passed to
+    `jaxvr.render` at every evaluation.
+
+    **Objective.** `loss`: `"l2"` (default; weighted mean squared error on RGBA), `"l1"`, or
+    `"l2_over"`/`"l1_over"` (RGB composited over `background`). `regularizers`: `{"tv": w,
+    "laplacian": w, "sparsity": w}` or `TotalVariation`/`Laplacian`/`Sparsity` objects, on the
+    TF table. Least-squares solvers take residuals whose sum of squares is the objective.
+
+    **Solver.** `solver`: one of `SOLVERS` (`"lm"`, `"gauss_newton"`, `"dogleg"`, `"bfgs"`,
+    `"nonlinear_cg"`, `"adam"`, `"lbfgsb"`, `"projected_gradient"`), an optimistix solver, or
+    an optax transformation. `solver_options`: `cg_steps` (least squares, default 20),
+    `learning_rate` (adam, 0.05), jaxopt's `tol`, `history_size`, `maxls`, `stepsize`, ...
+    The bounded jaxopt solvers need `parameterization="bounded"`: a softplus Grid,
+    GaussianMixture or PiecewiseLinear is converted (the fitted TF is then bounded).
+    `max_steps` counts solver steps in total (a resumed fit continues to the same total);
+    `rtol`/`atol` are the solver's termination tolerances.
+
+    **Running.** `progress`: a tqdm bar with step and loss. `checkpoint`: a `.npz` path written
+    atomically every `checkpoint_every` steps and at the end; `resume`: a checkpoint path to
+    continue from (parameters and solver state, so the steps are those of an uninterrupted
+    run). Ctrl-C stops after the current step and returns the best result so far with status
+    `"interrupted"`, having written a checkpoint (to `checkpoint`, or a temporary file) whose
+    path is in the result. `callback(step, loss, tf)` runs after every step; returning True
+    stops with status `"stopped"`. `track_gradients`: also record the norm of the objective's
+    gradient at every iterate (one extra gradient per step).
+
+    `ground_truth_tf`: a TF to report `tf_error` against. Returns a `FitResult`.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(volume, Volume):
+        raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
+    if not isinstance(tf, AbstractTF):
+        raise ValueError(f"tf must be a jaxvr transfer function (Grid, GaussianMixture, ...), "
+                         f"got {type(tf).__name__}")
+    if tf.ndim != volume.n_fields:
+        raise ValueError(f"tf has {tf.ndim} dimensions but the volume has {volume.n_fields} "
+                         f"fields")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    if int(max_steps) < 0:
+        raise ValueError(f"max_steps must be >= 0, got {max_steps}")
+    if int(checkpoint_every) < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    bg = np.asarray(background, np.float64)
+    if bg.shape != (3,) or not np.all(np.isfinite(bg)):
+        raise ValueError(f"background must be a finite RGB triple, got {background!r}")
+
+    cams = as_batched_camera(cameras, "cameras")
+    tgt = load_targets(targets, "targets")
+    check_views(cams, tgt, name="targets", camera_name="cameras")
+    n, h, w = tgt.shape[:3]
+    msk = check_masks(masks, (n, h, w), "masks")
+    wts = check_weights(weights, n, "weights")
+    val = None
+    if validation is not None:
+        if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
+            raise ValueError("validation must be a pair (cameras, targets)")
+        vcams = as_batched_camera(validation[0], "validation[0] (cameras)")
+        vtgt = load_targets(validation[1], "validation[1] (targets)")
+        check_views(vcams, vtgt, name="validation[1] (targets)",
+                    camera_name="validation[0] (cameras)")
+        val = (vcams, vtgt)
+
+    # solver and parameterisation
+    name = solver if isinstance(solver, str) else None
+    if name in BOUNDED_SOLVERS:
+        tf = to_bounded(tf)
+    driver = make_driver(solver, tf=tf, rtol=float(rtol), atol=float(atol),
+                         options=solver_options or {})
+    if driver.least_squares and loss not in LEAST_SQUARES_LOSSES:
+        raise ValueError(f"loss={loss!r} is not a sum of squares: least-squares solver "
+                         f"{driver.name!r} needs loss in {LEAST_SQUARES_LOSSES}; use a "
+                         f"minimiser ('adam', 'bfgs', 'nonlinear_cg', 'lbfgsb', ...) for L1")
+
+    ropts = dict(render_options or {})
+    for k in ("volume", "tf", "camera", "surfaceness", "shading"):
+        if k in ropts:
+            raise ValueError(f"render_options must not contain {k!r}")
+    ropts.update(method=method, formula=formula, n_slices=n_slices,
+                 slice_distance=slice_distance, eps=float(eps))
+    objective = Objective.build(volume, cams, tgt, tf, masks=msk, weights=wts, loss=loss,
+                                background=bg, regularizers=as_regularizers(regularizers),
+                                render_options=ropts, surfaceness=surfaceness, shading=shading)
+    y, _ = eqx.partition(tf, eqx.is_inexact_array)
+
+    # compile (ahead of time, so compile time is apart) and initialise
+    init_c, t_ci = _compiled(_init, driver, objective, y)
+    t0 = time.perf_counter()
+    state = init_c(driver, objective, y)
+    jax.block_until_ready(state)
+    t_init = time.perf_counter() - t0
+    step_c, t_cs = _compiled(_step, driver, objective, y, state)
+    grad_c, t_cg = (_compiled(_value_and_grad_norm, objective, y) if track_gradients
+                    else (None, 0.0))
+    t_compile = t_ci + t_cs + t_cg
+
+    meta = {"solver": driver.name, "loss": loss, "formula": formula, "method": method,
+            "params": [[list(x.shape), str(x.dtype)] for x in jax.tree_util.tree_leaves(y)]}
+    history = {"loss": []}
+    if track_gradients:
+        history["grad_norm"] = []
+    start, best_y, best_loss, best_step = 0, y, math.inf, 0
+    resumed_note = ""
+    if resume is not None:
+        ck = load_checkpoint(resume)
+        y = _restore(y, ck["params"], "parameter")
+        best_y = _restore(y, ck["best_params"], "parameter")
+        best_loss, best_step, start = ck["best_loss"], ck["best_step"], ck["step"]
+        for k in history:
+            history[k] = list(np.asarray(ck["history"].get(k, np.full(start, np.nan))))
+        if ck["meta"].get("solver") == driver.name:
+            state = _restore(state, ck["state"], "solver-state")
+            resumed_note = f" (resumed at step {start} from {os.fspath(resume)})"
+        else:
+            state = init_c(driver, objective, y)
+            resumed_note = (f" (resumed at step {start} from {os.fspath(resume)}; its solver "
+                            f"{ck['meta'].get('solver')!r} differs, so the solver state was "
+                            f"re-initialised)")
+
+    status, message = "max_steps", f"reached max_steps={max_steps}"
+    ckpt_path = os.fspath(checkpoint) if checkpoint is not None else None
+    written = None
+
+    def write(path):
+        return save_checkpoint(path, y=y, state=state, step=step, history=history,
+                               best_y=best_y, best_loss=best_loss, best_step=best_step,
+                               meta=meta)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(max_steps), initial=start, desc=f"fit {driver.name}",
+                   unit="step", dynamic_ncols=True)
+    step = start
+    t_run = 0.0
+    try:
+        while step < int(max_steps):
+            t0 = time.perf_counter()
+            out = step_c(driver, objective, y, state)
+            loss_k = float(out.loss)
+            code = int(out.code)
+            t_run += time.perf_counter() - t0
+            if track_gradients:
+                _, gn = grad_c(objective, out.loss_y)
+                history["grad_norm"].append(float(gn))
+            history["loss"].append(loss_k)
+            if math.isfinite(loss_k) and loss_k < best_loss:
+                best_y, best_loss, best_step = out.loss_y, loss_k, step + 1
+            step += 1
+            if code == FAILED:
+                status, message = _status_of(out.result)
+                message += f" (at step {step})"
+                break
+            y, state = out.y, out.state
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"loss={loss_k:.4e}", refresh=False)
+            if ckpt_path is not None and step % int(checkpoint_every) == 0:
+                written = write(ckpt_path)
+            if callback is not None and callback(step, loss_k, objective.tf(y)) is True:
+                status, message = "stopped", f"the callback stopped the fit at step {step}"
+                break
+            if code == CONVERGED:
+                status, message = "converged", f"the solver converged at step {step}"
+                break
+    except KeyboardInterrupt:
+        path = ckpt_path or os.path.join(tempfile.gettempdir(),
+                                         f"jaxvr-fit-{os.getpid()}-{int(time.time())}.npz")
+        written = write(path)
+        status = "interrupted"
+        message = (f"interrupted after step {step}; checkpoint with the solver state at "
+                   f"{written} (continue with resume={written!r})")
+    finally:
+        if bar is not None:
+            bar.close()
+    if ckpt_path is not None and status != "interrupted" and step > start:
+        written = write(ckpt_path)
+    if not math.isfinite(best_loss):  # no finite step at all: keep the start
+        best_y, best_step = y if _finite_tree(y) else best_y, step
+    message += resumed_note
+
+    # results and metrics
+    t0 = time.perf_counter()
+    fitted = objective.tf(best_y)
+    renders = np.asarray(objective.render(best_y), np.float32)
+    final_loss = float(objective.loss_value(best_y)) if not math.isfinite(best_loss) \
+        else best_loss
+    compared = (lambda im: np.asarray(composite(jnp.asarray(im), tuple(bg)))) \
+        if loss.endswith("_over") else (lambda im: im)
+    metrics = {}
+    tm = image_metrics(compared(renders), compared(tgt))
+    metrics.update(train_psnr=tm["psnr"], train_ssim=tm["ssim"],
+                   train_psnr_per_view=tm["psnr_per_view"],
+                   train_ssim_per_view=tm["ssim_per_view"])
+    val_renders = None
+    if val is not None:
+        val_renders = np.asarray(objective.render(best_y, val[0]), np.float32)
+        vm = image_metrics(compared(val_renders), compared(val[1]))
+        metrics.update(val_psnr=vm["psnr"], val_ssim=vm["ssim"],
+                       val_psnr_per_view=vm["psnr_per_view"],
+                       val_ssim_per_view=vm["ssim_per_view"])
+    err = tf_error(fitted, ground_truth_tf, volume=volume) if ground_truth_tf is not None \
+        else None
+    t_metrics = time.perf_counter() - t0
+    n_run = step - start
+    timings = {"compile": t_compile, "init": t_init, "run": t_run,
+               "per_step": t_run / n_run if n_run else 0.0, "metrics": t_metrics,
+               "total": time.perf_counter() - t_start}
+    return FitResult(
+        tf=fitted, params=best_y, status=status, message=message, solver=driver.name,
+        steps=step, best_step=best_step, loss=final_loss,
+        history={k: np.asarray(v, np.float64) for k, v in history.items()},
+        timings=timings, renders=renders, val_renders=val_renders, metrics=metrics,
+        tf_error=err, checkpoint=written,
+    )
+
+
+def _finite_tree(tree) -> bool:
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))

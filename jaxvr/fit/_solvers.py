@@ -1,0 +1,259 @@
+"""The solver table: optimistix least squares and minimisers, and jaxopt box-constrained
+solvers, each wrapped in a *driver* that exposes one step at a time.
+
+A driver is an `eqx.Module` with `init(objective, y) -> state` and
+`step(objective, y, state) -> StepOut`; `fit` jits both and runs the loop in Python, so it can
+show progress, write checkpoints and stop cleanly on Ctrl-C. The solver state crossing the jit
+boundary is only its arrays; the static part (jaxprs inside lineax operators, Python flags) is
+rebuilt inside the trace from `eval_shape` of `init`, exactly as `optimistix`'s own loop keeps
+it fixed across steps. One step of a driver is one step of the underlying solver, so a run
+split into pieces (or resumed from a checkpoint holding the state arrays) takes the same steps
+as one uninterrupted run.
+
+| name | solver | problem |
+|---|---|---|
+| `"lm"` | `optx.LevenbergMarquardt`, matrix-free `lx.Normal(lx.CG)` | least squares |
+| `"gauss_newton"` | `optx.GaussNewton`, matrix-free `lx.Normal(lx.CG)` | least squares |
+| `"dogleg"` | `optx.Dogleg`, matrix-free `lx.Normal(lx.CG)` | least squares |
+| `"bfgs"` | `optx.BFGS` (dense inverse Hessian: small parameter counts) | minimise |
+| `"nonlinear_cg"` | `optx.NonlinearCG` (Polak-Ribiere, backtracking) | minimise |
+| `"adam"` | `optx.OptaxMinimiser(optax.adam(learning_rate))` | minimise |
+| `"lbfgsb"` | `jaxopt.LBFGSB` with `tf.bounds()` | box-constrained |
+| `"projected_gradient"` | `jaxopt.ProjectedGradient`, `projection_box` | box-constrained |
+
+The least-squares solvers never form the Jacobian: `optimistix` linearises the residual
+function (`jax.linearize`, forward mode) and a matrix-free Krylov solver handles the (damped)
+normal equations with Jacobian-vector and transposed products only, `cg_steps` iterations at
+most (a truncated, inexact Newton step). `solver_options["linear_solver"]`: `"cgls"` (default,
+`_cgls.CGLS`: safeguarded, see there) or `"normal_cg"` (`lx.Normal(lx.CG(0, 0, max_steps))`,
+what `lineax.NormalCG` is; that name is deprecated in lineax 0.1.1 and warns), or any lineax
+solver. The solvers see the residuals scaled to the weighted *sum* of squares
+(`Objective.ls_scale`), so the trust region's initial radius (damping 1) suits `J^T J`.
+"""
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optax
+import optimistix as optx
+
+from ._cgls import CGLS
+
+SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs", "nonlinear_cg", "adam", "lbfgsb",
+           "projected_gradient")
+LEAST_SQUARES_SOLVERS = ("lm", "gauss_newton", "dogleg")
+BOUNDED_SOLVERS = ("lbfgsb", "projected_gradient")
+BFGS_MAX_PARAMETERS = 20_000
+
+# status codes a step reports (int32 scalars)
+RUNNING, CONVERGED, FAILED = 0, 1, 2
+
+
+class StepOut(eqx.Module):
+    """What one driver step returns (all arrays)."""
+
+    y: Any
+    state: Any
+    loss: jax.Array  # objective at `loss_y`
+    loss_y: Any  # the iterate whose objective `loss` is
+    code: jax.Array  # RUNNING, CONVERGED or FAILED
+    result: Any  # optimistix RESULTS item (for the message), or None
+
+
+def _ls_fn(y, objective):
+    # the weighted *sum* of squares (see `Objective.ls_scale`): same optimum, J^T J of order 1
+    return objective.residuals(y) * jnp.asarray(objective.ls_scale, objective.targets.dtype), None
+
+
+def _min_fn(y, objective):
+    return objective.loss_value(y), None
+
+
+def _is_sds(x) -> bool:
+    return isinstance(x, jax.ShapeDtypeStruct)
+
+
+def _allfinite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+class AbstractDriver(eqx.Module):
+    """One solver, stepped one iteration at a time."""
+
+    name: eqx.AbstractVar[str]
+    least_squares: eqx.AbstractVar[bool]
+    bounded: eqx.AbstractVar[bool]
+
+    def init(self, objective, y):
+        """Initial solver state (arrays only) at parameters `y`."""
+        raise NotImplementedError
+
+    def step(self, objective, y, state) -> StepOut:
+        """One iteration from `y` with solver `state`."""
+        raise NotImplementedError
+
+
+class OptimistixDriver(AbstractDriver):
+    """An optimistix least-squares solver or minimiser."""
+
+    solver: Any
+    name: str = eqx.field(static=True)
+    least_squares: bool = eqx.field(static=True)
+    bounded: bool = eqx.field(static=True, default=False)
+
+    def _fn(self):
+        return _ls_fn if self.least_squares else _min_fn
+
+    def _init_full(self, objective, y):
+        fn = self._fn()
+        f_struct, aux_struct = jax.eval_shape(fn, y, objective)
+        return self.solver.init(fn, y, objective, {}, f_struct, aux_struct, frozenset())
+
+    def init(self, objective, y):
+        """Initial solver state (arrays only) at parameters `y`."""
+        return eqx.filter(self._init_full(objective, y), eqx.is_array)
+
+    def step(self, objective, y, state) -> StepOut:
+        """One optimistix `step` + `terminate`, as `optimistix.iterative_solve` does them."""
+        fn = self._fn()
+        shapes = eqx.filter_eval_shape(self._init_full, objective, y)
+        static = eqx.filter(shapes, _is_sds, inverse=True)
+        full = eqx.combine(state, static)
+        new_y, new_state, _ = self.solver.step(fn, y, objective, {}, full, frozenset())
+        terminate, result = self.solver.terminate(fn, new_y, objective, {}, new_state,
+                                                  frozenset())
+        finite = _allfinite(new_y)
+        result = optx.RESULTS.where(finite, result, optx.RESULTS.nonfinite)
+        f_info = getattr(new_state, "f_info", None)
+        if f_info is not None:  # Gauss-Newton family, quasi-Newton, gradient methods
+            loss = f_info.as_min()
+            if self.least_squares:
+                loss = 2 * loss / jnp.asarray(objective.ls_scale**2, loss.dtype)
+            loss_y = new_y
+        elif isinstance(self.solver, optx.OptaxMinimiser):  # f at the step's input
+            loss, loss_y = new_state.f, y
+        else:
+            loss, loss_y = objective.loss_value(new_y), new_y
+        failed = result != optx.RESULTS.successful
+        code = jnp.where(failed, FAILED, jnp.where(terminate, CONVERGED, RUNNING))
+        return StepOut(new_y, eqx.filter(new_state, eqx.is_array), loss, loss_y,
+                       code.astype(jnp.int32), result)
+
+
+def _jaxopt_fun(params, objective):
+    return objective.loss_value(params)
+
+
+class JaxoptDriver(AbstractDriver):
+    """jaxopt `LBFGSB` or `ProjectedGradient` with box bounds `(lower, upper)` on the raw
+    parameters (a `"bounded"` TF's physical values)."""
+
+    lower: Any
+    upper: Any
+    name: str = eqx.field(static=True)
+    options: tuple = eqx.field(static=True)
+    least_squares: bool = eqx.field(static=True, default=False)
+    bounded: bool = eqx.field(static=True, default=True)
+
+    def _solver(self):
+        import jaxopt  # its import warns that it is unmaintained: only when used
+
+        opts = dict(self.options)
+        if self.name == "lbfgsb":
+            return jaxopt.LBFGSB(fun=_jaxopt_fun, **opts)
+        return jaxopt.ProjectedGradient(fun=_jaxopt_fun,
+                                        projection=jaxopt.projection.projection_box, **opts)
+
+    def init(self, objective, y):
+        """jaxopt `init_state` at `y` (clipped into the bounds first)."""
+        y = jax.tree_util.tree_map(jnp.clip, y, self.lower, self.upper)
+        return self._solver().init_state(y, (self.lower, self.upper), objective)
+
+    def step(self, objective, y, state) -> StepOut:
+        """One jaxopt `update`; converged when the solver's error is below its `tol`."""
+        solver = self._solver()
+        new_y, new_state = solver.update(y, state, (self.lower, self.upper), objective)
+        if self.name == "lbfgsb":
+            loss = new_state.value
+        else:  # ProximalGradient keeps no value: evaluate it
+            loss = objective.loss_value(new_y)
+        finite = _allfinite(new_y) & jnp.isfinite(loss)
+        done = new_state.error <= solver.tol
+        code = jnp.where(finite, jnp.where(done, CONVERGED, RUNNING), FAILED)
+        return StepOut(new_y, new_state, loss, new_y, code.astype(jnp.int32), None)
+
+
+def make_driver(solver, *, tf, rtol: float, atol: float, options: dict) -> AbstractDriver:
+    """The driver for `solver` (a name from `SOLVERS`, an optimistix least-squares solver or
+    minimiser, or an optax `GradientTransformation`). `tf` is the (already bounded, for jaxopt)
+    TF; `options` are solver options (see `fit`)."""
+    opts = dict(options or {})
+
+    def pop(key, default):
+        return opts.pop(key, default)
+
+    if isinstance(solver, optax.GradientTransformation):
+        solver = optx.OptaxMinimiser(solver, rtol=rtol, atol=atol)
+    if isinstance(solver, optx.AbstractLeastSquaresSolver):
+        return OptimistixDriver(solver, name=type(solver).__name__, least_squares=True)
+    if isinstance(solver, optx.AbstractMinimiser):
+        return OptimistixDriver(solver, name=type(solver).__name__, least_squares=False)
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, an optimistix least-squares solver "
+                         f"or minimiser, or an optax GradientTransformation; got {solver!r}")
+    if solver in LEAST_SQUARES_SOLVERS:
+        cg_steps = int(pop("cg_steps", 20))
+        kind = pop("linear_solver", "cgls")
+        if kind == "cgls":
+            cg = CGLS(max_steps=cg_steps)
+        elif kind == "normal_cg":
+            cg = lx.Normal(lx.CG(rtol=0.0, atol=0.0, max_steps=cg_steps))
+        elif isinstance(kind, lx.AbstractLinearSolver):
+            cg = kind
+        else:
+            raise ValueError(f"solver_options['linear_solver'] must be 'cgls', 'normal_cg' or a "
+                             f"lineax solver, got {kind!r}")
+        cls = {"lm": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton,
+               "dogleg": optx.Dogleg}[solver]
+        s = cls(rtol=rtol, atol=atol, linear_solver=cg)
+        _no_more(opts, solver)
+        return OptimistixDriver(s, name=solver, least_squares=True)
+    if solver == "bfgs":
+        n = sum(x.size for x in jax.tree_util.tree_leaves(eqx.filter(tf, eqx.is_inexact_array)))
+        if n > BFGS_MAX_PARAMETERS:
+            raise ValueError(f"solver='bfgs' keeps a dense {n} x {n} inverse Hessian; for {n} "
+                             f"parameters use 'lbfgsb', 'lm' or 'adam'")
+        _no_more(opts, solver)
+        return OptimistixDriver(optx.BFGS(rtol=rtol, atol=atol), name=solver,
+                                least_squares=False)
+    if solver == "nonlinear_cg":
+        _no_more(opts, solver)
+        return OptimistixDriver(optx.NonlinearCG(rtol=rtol, atol=atol), name=solver,
+                                least_squares=False)
+    if solver == "adam":
+        lr = float(pop("learning_rate", 0.05))
+        _no_more(opts, solver)
+        return OptimistixDriver(optx.OptaxMinimiser(optax.adam(lr), rtol=rtol, atol=atol),
+                                name=solver, least_squares=False)
+    # jaxopt
+    lower, upper = tf.bounds()
+    lower = eqx.filter(lower, eqx.is_inexact_array)
+    upper = eqx.filter(upper, eqx.is_inexact_array)
+    tol = float(pop("tol", max(atol, 1e-12)))
+    if solver == "lbfgsb":
+        keys = ("history_size", "maxls", "max_stepsize", "min_stepsize")
+    else:
+        keys = ("stepsize", "maxls", "acceleration", "decrease_factor")
+    extra = {k: opts.pop(k) for k in keys if k in opts}
+    _no_more(opts, solver)
+    options = tuple(sorted({"tol": tol, "maxiter": 1 << 30, **extra}.items()))
+    return JaxoptDriver(lower, upper, name=solver, options=options)
+
+
+def _no_more(opts: dict, solver: str) -> None:
+    if opts:
+        raise ValueError(f"solver_options: {sorted(opts)} do not apply to solver={solver!r}")
