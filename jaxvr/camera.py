@@ -47,25 +47,34 @@ class Camera(eqx.Module):
         """Image width W in pixels."""
         return self.image_size[1]
 
-    def plane_coords(self, *, corners: bool) -> tuple[Float[Array, "h w"], Float[Array, "h w"]]:
-        """Image-plane `(u, v)`, each `(H, W)` at pixel centres or `(H + 1, W + 1)` at corners."""
+    def plane_coords(
+        self, *, corners: bool, size: tuple[int, int] | None = None
+    ) -> tuple[Float[Array, "h w"], Float[Array, "h w"]]:
+        """Image-plane `(u, v)`, each `(H, W)` at pixel centres or `(H + 1, W + 1)` at corners.
+
+        `size` `(rows, cols)` (static) extends the grid past the bottom and right edges (used to
+        pad an image to whole tiles); the default is `image_size`."""
         h, w = self.image_size
+        rows_n, cols_n = (h, w) if size is None else size
         dt = self.eye.dtype
         if corners:
-            cols = jnp.arange(w + 1, dtype=dt) - w / 2
-            rows = h / 2 - jnp.arange(h + 1, dtype=dt)
+            cols = jnp.arange(cols_n + 1, dtype=dt) - w / 2
+            rows = h / 2 - jnp.arange(rows_n + 1, dtype=dt)
         else:
-            cols = jnp.arange(w, dtype=dt) + 0.5 - w / 2
-            rows = h / 2 - 0.5 - jnp.arange(h, dtype=dt)
+            cols = jnp.arange(cols_n, dtype=dt) + 0.5 - w / 2
+            rows = h / 2 - 0.5 - jnp.arange(rows_n, dtype=dt)
         u = cols[None, :] * self.pixel_size
         v = rows[:, None] * self.pixel_size
         return jnp.broadcast_to(u, (rows.shape[0], cols.shape[0])), \
             jnp.broadcast_to(v, (rows.shape[0], cols.shape[0]))
 
-    def rays(self, *, corners: bool = False) -> tuple[Float[Array, "h w 3"], Float[Array, "h w 3"]]:
+    def rays(
+        self, *, corners: bool = False, size: tuple[int, int] | None = None
+    ) -> tuple[Float[Array, "h w 3"], Float[Array, "h w 3"]]:
         """`(origin, direction)` `(h, w, 3)` of the rays through pixel centres (`(H, W)`) or
-        pixel corners (`(H + 1, W + 1)`); the point at depth `z` is `origin + z direction`."""
-        u, v = self.plane_coords(corners=corners)
+        pixel corners (`(H + 1, W + 1)`); the point at depth `z` is `origin + z direction`.
+        `size`: as in `plane_coords`."""
+        u, v = self.plane_coords(corners=corners, size=size)
         offset = u[..., None] * self.right[None, None] + v[..., None] * self.up[None, None]
         if self.projection == "orthographic":
             origin = self.eye[None, None] + offset

@@ -31,7 +31,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .camera import Camera, camera_at
-from .integrals import IntegralTable, integral_table, point_value
+from .integrals import IntegralTable, box_mean, integral_table, point_value
 from .preintegrate import DEFAULT_EPS, colour_from_means, exact_segment, preintegrate_box
 from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
@@ -152,16 +152,101 @@ def _shade(rgb, alpha, grad, shading: Phong):
     return lit + spec[..., None]
 
 
+BRICK = 8  # voxels per brick edge for empty-space skipping
+
+
+def _brick_ranges(volume: Volume):
+    """Per-brick value ranges `(F, nbz, nby, nbx)` (min, max) over blocks of `BRICK + 1` voxels
+    (bricks overlap by one voxel, so every trilinear sample inside a brick's box lies in its
+    range), and the bricks' world boxes `(nbz, nby, nbx, 3)` (lower, upper)."""
+    f = jax.lax.stop_gradient(volume.fields)
+    nz, ny, nx = volume.shape
+    nb = [max(1, -(-(n - 1) // BRICK)) for n in (nz, ny, nx)]
+    pad = [(0, 0)] + [(0, b * BRICK + 1 - n) for b, n in zip(nb, (nz, ny, nx), strict=True)]
+    fp = jnp.pad(f, pad, mode="edge")
+    win, strides = (1, BRICK + 1, BRICK + 1, BRICK + 1), (1, BRICK, BRICK, BRICK)
+    hi = jax.lax.reduce_window(fp, -jnp.inf, jax.lax.max, win, strides, "VALID")
+    lo = -jax.lax.reduce_window(-fp, -jnp.inf, jax.lax.max, win, strides, "VALID")
+    lows, highs = [], []
+    for n, b, o, sp in zip((nx, ny, nz), (nb[2], nb[1], nb[0]), volume.origin, volume.spacing,
+                           strict=True):
+        i = np.arange(b)
+        lows.append(o + sp * i * BRICK)
+        highs.append(o + sp * np.minimum(i * BRICK + BRICK, n - 1))
+    gz, gy, gx = np.meshgrid(np.arange(nb[0]), np.arange(nb[1]), np.arange(nb[2]), indexing="ij")
+    box_lo = np.stack([lows[0][gx], lows[1][gy], lows[2][gz]], -1)
+    box_hi = np.stack([highs[0][gx], highs[1][gy], highs[2][gz]], -1)
+    return lo, hi, box_lo.reshape(-1, 3), box_hi.reshape(-1, 3)
+
+
+def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt):
+    """Which `(tile, chunk)` pairs can see a non-empty brick: `(T, C)` bool.
+
+    A brick is empty when the TF's mean extinction over its value range, widened by one bin on
+    each side (for linear and nearest lookups), is exactly 0 (`box_mean` from the integral
+    table). A pair is active when a non-empty brick's screen footprint (plus a 2-pixel margin)
+    meets the tile and its depth range meets the chunk's slab."""
+    lo, hi, box_lo, box_hi = _brick_ranges(volume)
+    nf = volume.n_fields
+    widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
+                                                          strict=True)], dt)
+    vlo = lo.reshape(nf, -1).T - widen[None]
+    vhi = hi.reshape(nf, -1).T + widen[None]
+    nonempty = box_mean(table, vlo, vhi)[:, 0] > 0  # (B,)
+    corners = np.stack([np.where(np.array(c)[None, :] > 0, box_hi, box_lo)
+                        for c in np.ndindex(2, 2, 2)], axis=1)  # (B, 8, 3)
+    rel = jnp.asarray(corners, dt) - camera.eye.astype(dt)[None, None]
+    depth = rel @ camera.forward.astype(dt)
+    u = rel @ camera.right.astype(dt)
+    v = rel @ camera.up.astype(dt)
+    h, w = camera.image_size
+    p = camera.pixel_size.astype(dt)
+    if camera.projection == "perspective":
+        near = 1e-6 * (1.0 + jnp.max(jnp.abs(depth)))
+        behind = jnp.any(depth <= near, axis=1)
+        dsafe = jnp.where(depth > near, depth, jnp.ones_like(depth))
+        u, v = u / dsafe, v / dsafe
+    else:
+        behind = jnp.zeros(depth.shape[0], bool)
+    col, row = u / p + w / 2, h / 2 - v / p
+    margin = 2.0
+    cmin, cmax = jnp.min(col, 1) - margin, jnp.max(col, 1) + margin
+    rmin, rmax = jnp.min(row, 1) - margin, jnp.max(row, 1) + margin
+    ty, tx = np.meshgrid(np.arange(n_ty), np.arange(n_tx), indexing="ij")
+    r0, c0 = jnp.asarray(ty.reshape(-1) * ts, dt), jnp.asarray(tx.reshape(-1) * ts, dt)
+    screen = (cmax[None] >= c0[:, None]) & (cmin[None] <= c0[:, None] + ts) & \
+        (rmax[None] >= r0[:, None]) & (rmin[None] <= r0[:, None] + ts)
+    screen = screen | behind[None]
+    dlo, dhi = jnp.min(depth, 1), jnp.max(depth, 1)
+    slack = 1e-4 * (dhi - dlo + 1.0)
+    in_depth = (dhi[None] + slack[None] >= chunk_lo[:, None]) & \
+        (dlo[None] - slack[None] <= chunk_hi[:, None])  # (C, B)
+    hits = (screen & nonempty[None]).astype(dt) @ (in_depth & nonempty[None]).astype(dt).T
+    return hits > 0
+
+
+def _tiles(x, ts, n_ty, n_tx, corners):
+    """Split a padded image array `(n_ty ts [+1], n_tx ts [+1], ...)` into tiles
+    `(T, ts [+1], ts [+1], ...)`; corner arrays give overlapping tiles sharing their edges."""
+    e = 1 if corners else 0
+    ri = (np.arange(n_ty)[:, None] * ts + np.arange(ts + e)[None])  # (n_ty, ts+e)
+    ci = (np.arange(n_tx)[:, None] * ts + np.arange(ts + e)[None])
+    t = x[ri[:, None, :, None], ci[None, :, None, :]]  # (n_ty, n_tx, ts+e, ts+e, ...)
+    return t.reshape(n_ty * n_tx, ts + e, ts + e, *x.shape[2:])
+
+
 def _render_single(
     volume: Volume, table: IntegralTable, camera: Camera, depths, *, method, formula, eps,
-    lookup, min_texel, surfaceness, shading, chunk,
+    lookup, min_texel, surfaceness, shading, chunk, tile, skip_empty, early_termination,
 ):
     dt = volume.dtype
     corners = method == "frustum"
-    org, drc = camera.rays(corners=corners)
-    org, drc = org.astype(dt), drc.astype(dt)
-    oc, dc = camera.rays(corners=False)
-    oc, dc = oc.astype(dt), dc.astype(dt)
+    h, w = camera.image_size
+    ts = int(tile) if tile else max(h, w)
+    n_ty, n_tx = -(-h // ts), -(-w // ts)
+    hp, wp = n_ty * ts, n_tx * ts
+    org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
+    oc, dc = (x.astype(dt) for x in camera.rays(corners=False, size=(hp, wp)))
     lo, hi = volume.bounds
     t_in, t_out = _ray_box(oc, dc, lo, hi)
     # rays that miss get an empty interval at 0 (their bounds may be +-inf)
@@ -170,104 +255,120 @@ def _render_single(
     t_out = jnp.where(hit, t_out, jnp.zeros_like(t_out))
     ray_len = jnp.sqrt(jnp.sum(dc * dc, axis=-1))  # world length per unit depth
     depths = depths.astype(dt)
-    s_count = depths.shape[0]
-
-    def sample(z):
-        return volume.sample(org + z * drc)
-
-    def inside_length(z0, z1):
-        a = jnp.clip(z0, t_in, t_out)
-        b = jnp.clip(z1, t_in, t_out)
-        return jnp.maximum(b - a, 0.0) * ray_len
-
-    def pixel_size_at(z):
-        if camera.projection == "orthographic":
-            return jnp.broadcast_to(camera.pixel_size.astype(dt), (camera.height, camera.width))
-        return jnp.broadcast_to((camera.pixel_size * z).astype(dt), (camera.height, camera.width))
-
     eps_abs = jnp.asarray(eps, dt) * table.tau_scale.astype(dt)
+    pixel = camera.pixel_size.astype(dt)
 
-    def segment_colour(prev, cur, z0, z1):
-        d = inside_length(z0, z1)
-        if method == "segment" and formula == "exact":
-            return exact_segment(table, prev, cur, d)
-        if method == "segment":
-            s_min, s_max = jnp.minimum(prev, cur), jnp.maximum(prev, cur)
-            grad = None
-        else:
-            s_min = jnp.minimum(jnp.min(_quad(prev), axis=0), jnp.min(_quad(cur), axis=0))
-            s_max = jnp.maximum(jnp.max(_quad(prev), axis=0), jnp.max(_quad(cur), axis=0))
-            grad = None
-            if surfaceness is not None or shading is not None:
-                dz = jnp.broadcast_to(jnp.maximum(z1 - z0, 1e-30 * jnp.ones_like(z1)),
-                                      (camera.height, camera.width))
-                grad = _eye_gradient_frustum(prev, cur, pixel_size_at(z0), pixel_size_at(z1), dz)
-        gmag = None if grad is None else _safe_norm(grad)
-        rgb, alpha = preintegrate_box(
-            table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup,
-            min_texel=min_texel, surfaceness=surfaceness,
-            gradient=gmag if surfaceness is not None else None,
-        )
-        if shading is not None:
-            rgb = _shade(rgb, alpha, grad, shading)
-        return rgb, alpha
-
-    def post_colour(cur, z0, z1):
-        d = inside_length(z0, z1)
-        mean = point_value(table, cur, interpolation="nearest" if lookup == "nearest" else
-                           "linear")
-        return colour_from_means(mean, d, formula="kraus", eps_abs=eps_abs)
-
-    # pad the slices to a whole number of chunks with empty (zero-length) slabs
+    # the slabs of every step: [z0, z1], sampled at z (the back end; post: the slab's centre)
     if method == "post":
         mids = 0.5 * (depths[1:] + depths[:-1])
         first = depths[:1] - 0.5 * (depths[1:2] - depths[:1])
         last = depths[-1:] + 0.5 * (depths[-1:] - depths[-2:-1])
-        z0s = jnp.concatenate([first, mids])
-        z1s = jnp.concatenate([mids, last])
-        zs = depths
+        z0s, z1s, zs = jnp.concatenate([first, mids]), jnp.concatenate([mids, last]), depths
     else:
         z0s, z1s, zs = depths[:-1], depths[1:], depths[1:]
     n_steps = zs.shape[0]
     n_chunks = -(-n_steps // chunk)
     pad = n_chunks * chunk - n_steps
+    if pad:  # padded steps are empty slabs [z_last, z_last]
+        tail = jnp.broadcast_to(z1s[-1:], (pad,))
+        zs, z0s, z1s = (jnp.concatenate([x, tail]) for x in (zs, z0s, z1s))
+    zs_c, z0_c, z1_c = (x.reshape(n_chunks, chunk) for x in (zs, z0s, z1s))
+    n_tiles = n_ty * n_tx
+    if skip_empty:
+        active = _active_chunks(volume, table, camera, ts, n_ty, n_tx, jnp.min(z0_c, 1),
+                                jnp.max(z1_c, 1), dt)
+    else:
+        active = jnp.ones((n_tiles, n_chunks), bool)
 
-    def padded(x):
-        return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (pad,))]).reshape(n_chunks, chunk) \
-            if pad else x.reshape(n_chunks, chunk)
+    def render_tile(args):
+        t_org, t_drc, t_in_, t_out_, t_len, t_active = args
+        size = t_in_.shape
 
-    zs_c, z0_c = padded(zs), padded(z0s)
-    z1_c = padded(z1s) if not pad else jnp.concatenate(
-        [z1s, jnp.broadcast_to(z0s[-1:] * 0 + z1s[-1:], (pad,))]).reshape(n_chunks, chunk)
-    # padded steps must add nothing: give them a zero-length slab [z1_last, z1_last]
-    if pad:
-        z0_c = jnp.concatenate([z0s, jnp.broadcast_to(z1s[-1:], (pad,))]).reshape(n_chunks, chunk)
+        def sample(z):
+            return volume.sample(t_org + z * t_drc)
 
-    h, w = camera.image_size
-    acc0 = jnp.zeros((h, w, 4), dt)
+        def inside_length(z0, z1):
+            a = jnp.clip(z0, t_in_, t_out_)
+            b = jnp.clip(z1, t_in_, t_out_)
+            return jnp.maximum(b - a, 0.0) * t_len
 
-    def step(carry, xs):
-        acc, prev = carry
-        z, z0, z1 = xs
-        cur = sample(z)
-        if method == "post":
-            rgb, alpha = post_colour(cur, z0, z1)
-        else:
-            rgb, alpha = segment_colour(prev, cur, z0, z1)
-        transmit = 1.0 - acc[..., 3:]
-        seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
-        return (acc + transmit * seg, cur), None
+        def pixel_size_at(z):
+            p = pixel if camera.projection == "orthographic" else pixel * z
+            return jnp.broadcast_to(p, size)
 
-    @jax.checkpoint
-    def chunk_body(carry, xs):
-        carry, _ = jax.lax.scan(step, carry, xs)
-        return carry, None
+        def colour(prev, cur, z0, z1):
+            d = inside_length(z0, z1)
+            if method == "post":
+                mean = point_value(table, cur, interpolation="nearest" if lookup == "nearest"
+                                   else "linear")
+                return colour_from_means(mean, d, formula="kraus", eps_abs=eps_abs)
+            if method == "segment" and formula == "exact":
+                return exact_segment(table, prev, cur, d)
+            grad = None
+            if method == "segment":
+                s_min, s_max = jnp.minimum(prev, cur), jnp.maximum(prev, cur)
+            else:
+                s_min = jnp.minimum(jnp.min(_quad(prev), axis=0), jnp.min(_quad(cur), axis=0))
+                s_max = jnp.maximum(jnp.max(_quad(prev), axis=0), jnp.max(_quad(cur), axis=0))
+                if surfaceness is not None or shading is not None:
+                    dz = jnp.broadcast_to(jnp.maximum(z1 - z0, 1e-30 * jnp.ones_like(z1)), size)
+                    grad = _eye_gradient_frustum(prev, cur, pixel_size_at(z0),
+                                                 pixel_size_at(z1), dz)
+            rgb, alpha = preintegrate_box(
+                table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup,
+                min_texel=min_texel, surfaceness=surfaceness,
+                gradient=None if surfaceness is None else _safe_norm(grad),
+            )
+            if shading is not None:
+                rgb = _shade(rgb, alpha, grad, shading)
+            return rgb, alpha
 
-    prev0 = sample(depths[0]) if method != "post" else jnp.zeros(
-        (*org.shape[:-1], volume.n_fields), dt)
-    (acc, _), _ = jax.lax.scan(chunk_body, (acc0, prev0), (zs_c, z0_c, z1_c))
-    del s_count
-    return acc
+        def step(carry, xs):
+            acc, prev = carry
+            z, z0, z1 = xs
+            cur = sample(z)
+            rgb, alpha = colour(prev, cur, z0, z1)
+            seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
+            return (acc + (1.0 - acc[..., 3:]) * seg, cur), None
+
+        @jax.checkpoint
+        def chunk_body(carry, xs):
+            z, z0, z1, act = xs
+
+            def run(c):
+                return jax.lax.scan(step, c, (z, z0, z1))[0]
+
+            def skip(c):  # keep the slice buffer current for the next chunk's first segment
+                acc, prev = c
+                return acc, (prev if method == "post" else sample(z[-1]))
+
+            if not (skip_empty or early_termination > 0):
+                return run(carry), None
+            go = act
+            if early_termination > 0:
+                go = go & (jnp.min(carry[0][..., 3]) < 1.0 - early_termination)
+            return jax.lax.cond(go, run, skip, carry), None
+
+        acc0 = jnp.zeros((*size, 4), dt)
+        prev0 = sample(depths[0]) if method != "post" else jnp.zeros(
+            (*t_org.shape[:-1], volume.n_fields), dt)
+
+        def scan_all(_):
+            return jax.lax.scan(chunk_body, (acc0, prev0), (zs_c, z0_c, z1_c, t_active))[0][0]
+
+        if skip_empty:
+            return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)
+        return scan_all(None)
+
+    tiled = (_tiles(org, ts, n_ty, n_tx, corners), _tiles(drc, ts, n_ty, n_tx, corners),
+             _tiles(t_in, ts, n_ty, n_tx, False), _tiles(t_out, ts, n_ty, n_tx, False),
+             _tiles(ray_len, ts, n_ty, n_tx, False), active)
+    if n_tiles == 1:
+        out = render_tile(jax.tree_util.tree_map(lambda x: x[0], tiled))[None]
+    else:
+        out = jax.lax.map(render_tile, tiled)
+    img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
+    return img[:h, :w]
 
 
 def _quad(s):
@@ -279,8 +380,13 @@ def _quad(s):
 def _render_impl(volume, table, camera, depths, background, **static):
     _TRACES["render"] += 1
     if camera.eye.ndim == 2:
-        img = jax.vmap(lambda cam, dep: _render_single(volume, table, cam, dep, **static))(
-            camera, depths)
+        one = lambda args: _render_single(volume, table, *args, **static)  # noqa: E731
+        if static["skip_empty"] or static["early_termination"] > 0:
+            # one camera after another, so that the skipping conds stay conds (under vmap a
+            # cond evaluates both branches)
+            img = jax.lax.map(one, (camera, depths))
+        else:
+            img = jax.vmap(one)((camera, depths))
     else:
         img = _render_single(volume, table, camera, depths, **static)
     if background is not None:
@@ -308,6 +414,9 @@ def render(
     shading: Phong | None = None,
     background=None,
     chunk: int = 16,
+    tile: int | None = 64,
+    skip_empty: bool = True,
+    early_termination: float = 0.0,
 ) -> Float[Array, "*n H W 4"]:
     """Render `volume` through `tf` seen by `camera`: premultiplied linear RGBA `(H, W, 4)`
     (`(N, H, W, 4)` for a batched camera from `orbit`/`stack_cameras`).
@@ -320,6 +429,15 @@ def render(
     Eq. 10) and `shading` need the frustum's gradients (`method="frustum"`). `background`:
     an RGB colour composited behind (alpha becomes 1); default transparent black. `chunk`: slices
     per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries).
+
+    Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
+    (`None`: one tile; frustum tiles share their edge samples, so a tile size `t` samples
+    `(1 + 1/t)^2` times the corner grid). With `skip_empty` a chunk of slices is skipped in a
+    tile when no non-empty brick of 8^3 voxels (mean TF extinction over its value range exactly
+    0, from the integral table) projects into the tile within the chunk's depth range: the image
+    is unchanged. `early_termination=t > 0` skips a tile's remaining chunks once every pixel's
+    opacity is >= 1 - t: each pixel then changes by at most t. Batched cameras render one after
+    another when skipping is on (a cond under vmap runs both branches), in parallel otherwise.
 
     `tf` is a TF module, a `TFTable` or an `IntegralTable` with as many dimensions as the volume
     has fields. Compiled once per static configuration; differentiable w.r.t. TF parameters and
@@ -373,11 +491,17 @@ def render(
         if bg.shape != (3,):
             raise ValueError(f"background must be an RGB triple, got shape {bg.shape}")
         background = tuple(float(x) for x in bg) if isinstance(bg, np.ndarray) else bg
+    if tile is not None and int(tile) < 1:
+        raise ValueError(f"tile must be >= 1 or None, got {tile}")
+    if not 0.0 <= float(early_termination) < 1.0:
+        raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
     n_steps = depths.shape[-1] - (0 if method == "post" else 1)
     chunk = max(1, min(int(chunk), n_steps))
     return _render_impl(volume, table, camera, depths, background, method=method,
                         formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
-                        surfaceness=surfaceness, shading=shading, chunk=chunk)
+                        surfaceness=surfaceness, shading=shading, chunk=chunk,
+                        tile=None if tile is None else int(tile), skip_empty=bool(skip_empty),
+                        early_termination=float(early_termination))
 
 
 __all__ = ["METHODS", "Phong", "bounding_sphere", "camera_at", "render", "slice_depths"]

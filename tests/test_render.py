@@ -442,3 +442,60 @@ def test_ct_head_png(tmp_path):
     jaxvr.io.write_png(path, img, background=(1, 1, 1))
     back = jaxvr.io.read_png(path)
     assert back.shape[:2] == (96, 96)
+
+
+# ------------------------------------------------------------------------------------------
+# Skipping what a scene does not need: exact (empty space) or bounded (early termination)
+
+
+def _ct_or_ml():
+    try:
+        vol = datasets.ct_head(downsample=4).normalized(0, -1024.0, 2000.0)
+        name = "ct_head"
+    except FileNotFoundError:
+        vol, name = datasets.marschner_lobb(24), "marschner_lobb"
+    return vol, name
+
+
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+def test_empty_space_skipping_leaves_the_image_unchanged(method):
+    vol, _ = _ct_or_ml()
+    s = (np.arange(64) + 0.5) / 64
+    tau = np.where(s > 0.5, 3.0, 0.0)  # bone only: most bricks are empty
+    col = np.tile([[0.9, 0.8, 0.7]], (64, 1))
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0, 1)], parameterization="bounded")
+    c = np.asarray(vol.center)
+    cam = look_at(c + np.array([0.3, -2.0, 0.5]) * vol.diagonal, c, image_size=(40, 40),
+                  width=vol.diagonal * 0.9)
+    plain = render(vol, tf, cam, method=method, n_slices=40, tile=None, skip_empty=False)
+    skipped = render(vol, tf, cam, method=method, n_slices=40, tile=16, skip_empty=True,
+                     chunk=4)
+    assert float(plain[..., 3].max()) > 0.5
+    assert_close(skipped, plain, atol=1e-6)
+    # and something was skipped: some (tile, chunk) pairs see no non-empty brick
+    from jaxvr.integrals import integral_table
+    from jaxvr.render import _active_chunks, slice_depths
+
+    z = slice_depths(vol, cam, n_slices=40)
+    active = _active_chunks(vol, integral_table(tf), cam, 16, 3, 3, z[0:36:4], z[4:40:4],
+                            jnp.float32)
+    assert 0 < float(jnp.mean(active)) < 0.9
+
+
+def test_early_termination_error_is_bounded_by_its_threshold():
+    vol, _ = _ct_or_ml()
+    tf = jaxvr.Grid.from_table(jnp.asarray(np.where(np.arange(32) > 12, 8.0, 0.0), jnp.float32),
+                               jnp.full((32, 3), 0.6, jnp.float32), domain=[(0, 1)],
+                               parameterization="bounded")
+    c = np.asarray(vol.center)
+    cam = look_at(c + np.array([0.0, -2.0, 0.2]) * vol.diagonal, c, image_size=(32, 32),
+                  width=vol.diagonal * 0.6)
+    plain = render(vol, tf, cam, method="frustum", n_slices=48, skip_empty=False)
+    diffs = []
+    for thr in (1e-2, 1e-4):
+        fast = render(vol, tf, cam, method="frustum", n_slices=48, tile=8, chunk=4,
+                      early_termination=thr)
+        diffs.append(float(jnp.max(jnp.abs(fast - plain))))
+        assert diffs[-1] <= thr
+    assert diffs[0] > 0  # it did terminate early somewhere
