@@ -499,3 +499,25 @@ def test_early_termination_error_is_bounded_by_its_threshold():
         diffs.append(float(jnp.max(jnp.abs(fast - plain))))
         assert diffs[-1] <= thr
     assert diffs[0] > 0  # it did terminate early somewhere
+
+
+@pytest.mark.parametrize("method", ["post", "frustum"])  # segment shares frustum's box means
+def test_3d_tf_constant_along_the_third_field_equals_the_2d_render(method):
+    vol2 = datasets.default_scene(n=12)
+    third = jnp.asarray(np.random.default_rng(3).uniform(0, 1, vol2.shape), jnp.float32)
+    vol3 = vol2.with_field(third, name="noise")
+    gmax = vol2.value_range(field=1)[1]
+    rng = np.random.default_rng(4)
+    tau2 = rng.uniform(0, 4, (6, 5))
+    col2 = rng.uniform(0, 1, (6, 5, 3))
+    dom2 = [(0.0, 1.0), (0.0, gmax)]
+    tf2 = jaxvr.Grid.from_table(jnp.asarray(tau2, jnp.float32), jnp.asarray(col2, jnp.float32),
+                                domain=dom2, parameterization="bounded")
+    tf3 = jaxvr.Grid.from_table(jnp.asarray(np.repeat(tau2[..., None], 4, -1), jnp.float32),
+                                jnp.asarray(np.repeat(col2[:, :, None], 4, 2), jnp.float32),
+                                domain=dom2 + [(0.0, 1.0)], parameterization="bounded")
+    cam = look_at((2.5, 1.5, 1.0), (0, 0, 0), image_size=(10, 10), width=2.8)
+    a = render(vol2, tf2, cam, method=method, n_slices=12)
+    b = render(vol3, tf3, cam, method=method, n_slices=12)
+    assert float(a[..., 3].max()) > 0.1
+    assert_close(b, a, atol=2e-6)

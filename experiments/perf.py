@@ -1,0 +1,163 @@
+"""Performance figures (issues 6 and 7), measured in one run on this machine.
+
+1. Paper Table 1: 300 slices at 512^2, the three methods, a 2-D TF over (value, gradient
+   magnitude) on the CT head (the default scene if the CT is not installed): run time per frame
+   (best of `--repeats`), compile time apart, and ratios to the single-sample method.
+2. Skipping: the CT head with a bone-only and a skin + bone 1-D TF, frustum, 256^2, 192 slices:
+   plain (one tile, no skipping) vs empty-space skipping vs skipping + early termination 1e-3,
+   with the max abs image difference.
+3. Gradients in bounded memory: frustum, 2-D TF, 512^2, 300 slices: gradient time over forward
+   time, and XLA's temp-buffer size of the compiled gradient for two checkpoint chunk sizes.
+
+Run: python experiments/perf.py [--small] [--out docs/perf.md]
+"""
+
+import argparse
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxvr
+
+
+def best_time(f, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(f())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f())
+        runs.append(time.perf_counter() - t0)
+    return min(runs), first - min(runs)
+
+
+def ct_scene():
+    try:
+        vol = jaxvr.datasets.ct_head(downsample=2)
+        name = "CT head (Cranium.inv3, 2x downsampled)"
+    except FileNotFoundError:
+        return None, "default scene"
+    vol = vol.normalized(0, -1024.0, 2000.0)
+    return vol, name
+
+
+def table1(res, n_slices, repeats, lines):
+    vol, name = ct_scene()
+    if vol is None:
+        vol, name = jaxvr.datasets.default_scene(n=64), "default scene (Marschner-Lobb 64^3)"
+    else:
+        vol = vol.with_gradient_magnitude(field=0)
+    gmax = float(np.percentile(np.asarray(vol.fields[1]), 99.5))
+    # skin isosurface band with isolines of gradient magnitude (the paper's Fig. 5 TF shape)
+    r = (64, 64)
+    s = (np.arange(r[0]) + 0.5) / r[0]
+    tau = np.zeros(r)
+    tau[(s > 0.24) & (s < 0.3), :] = 0.5
+    tau[(s > 0.24) & (s < 0.3), ::8] = 20.0
+    col = np.zeros((*r, 3))
+    col[...] = [0.9, 0.6, 0.55]
+    col[:, ::8] = [0.2, 0.3, 0.95]
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0.0, 1.0), (0.0, gmax)], parameterization="bounded")
+    c = np.asarray(vol.center)
+    cam = jaxvr.look_at(c + np.array([0.4, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
+                        width=vol.diagonal * 0.8)
+    lines += [f"### Paper Table 1: {n_slices} slices at {res}^2, 2-D TF, {name}", "",
+              "| method | time per frame (s) | compile (s) | ratio to post "
+              "| paper (Quadro FX 5600) |",
+              "|---|---|---|---|---|"]
+    paper = {"post": "0.019 s (1)", "segment": "0.066 s (3.5)", "frustum": "0.092 s (4.8)"}
+    times = {}
+    for m in ("post", "segment", "frustum"):
+        f = jax.jit(lambda vol, tf, m=m: jaxvr.render(vol, tf, cam, method=m, n_slices=n_slices))
+        run, comp = best_time(lambda f=f: f(vol, tf), repeats)
+        times[m] = run
+        lines.append(f"| {m} | {run:.3f} | {comp:.1f} | {run / times['post']:.2f} | {paper[m]} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+    return vol, tf, cam
+
+
+def skipping(res, n_slices, repeats, lines):
+    vol, name = ct_scene()
+    if vol is None:
+        lines += ["(skipping figures need the CT head: apt-get install invesalius-examples)", ""]
+        return
+    s = (np.arange(96) + 0.5) / 96 * 3024 - 1024
+    bone = np.where(s > 400, 2.0, 0.0)
+    skin = np.where((s > -300) & (s < 100), 0.05, 0.0)
+    col = np.where((s > 400)[:, None], [0.95, 0.93, 0.85], [0.85, 0.55, 0.45])
+    c = np.asarray(vol.center)
+    cam = jaxvr.look_at(c + np.array([0.0, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
+                        width=vol.diagonal * 0.85)
+    lines += [f"### Skipping: {name}, frustum, {res}^2, {n_slices} slices", "",
+              "| TF | plain (s) | + empty-space skipping (s) | speed-up | max diff "
+              "| + early termination 1e-3 (s) | speed-up | max diff |",
+              "|---|---|---|---|---|---|---|---|"]
+    for tname, tau in (("bone", bone), ("skin + bone", bone + skin)):
+        tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                                   domain=[(0, 1)], parameterization="bounded")
+
+        def mk(**kw):
+            return jax.jit(lambda v, t: jaxvr.render(v, t, cam, method="frustum",
+                                                     n_slices=n_slices, **kw))
+
+        plain = mk(tile=None, skip_empty=False)
+        skip = mk(tile=32, skip_empty=True, chunk=8)
+        ert = mk(tile=32, skip_empty=True, chunk=8, early_termination=1e-3)
+        a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
+        tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
+                       for f in (plain, skip, ert))
+        lines.append(f"| {tname} | {tp:.3f} | {tsk:.3f} | {tp / tsk:.2f}x | "
+                     f"{float(jnp.max(jnp.abs(a - b))):.1e} | {te:.3f} | {tp / te:.2f}x | "
+                     f"{float(jnp.max(jnp.abs(a - e))):.1e} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def gradients(vol, tf, cam, n_slices, repeats, lines):
+    lines += [f"### Gradient of a loss w.r.t. the 2-D TF: frustum, {cam.image_size[0]}^2, "
+              f"{n_slices} slices", "",
+              "| checkpoint chunk | forward (s) | gradient (s) | gradient / forward "
+              "| XLA temp buffers of the gradient (GB) |", "|---|---|---|---|---|"]
+    for chunk in (4, 16):
+        def loss(tf, vol, chunk=chunk):
+            return jnp.sum(jaxvr.render(vol, tf, cam, method="frustum", n_slices=n_slices,
+                                        chunk=chunk, skip_empty=False) ** 2)
+        fwd = jax.jit(loss)
+        grad = jax.jit(jax.grad(loss))
+        tf_, _ = best_time(lambda fwd=fwd: fwd(tf, vol), repeats)
+        tg, _ = best_time(lambda grad=grad: grad(tf, vol), repeats)
+        mem = grad.lower(tf, vol).compile().memory_analysis()
+        temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 1e9
+        lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} |")
+        print(lines[-1], flush=True)
+    lines.append("")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--small", action="store_true", help="128^2, 64 slices (a quick check)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", default="docs/perf.md")
+    args = ap.parse_args()
+    res, n = (128, 64) if args.small else (512, 300)
+    lines = ["# Performance (measured by `python experiments/perf.py"
+             + (" --small" if args.small else "") + "`)", "",
+             f"Machine: {platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform} "
+             f"device(s), JAX {jax.__version__}. Times are the best of {args.repeats} runs after "
+             "a first (compiling) run; compile time is that first run minus the best.", ""]
+    vol, tf, cam = table1(res, n, args.repeats, lines)
+    skipping(res // 2, int(n * 0.64), args.repeats, lines)
+    gradients(vol, tf, cam, n, 1, lines)
+    with open(args.out, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
