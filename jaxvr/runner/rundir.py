@@ -101,7 +101,10 @@ def create_run_dir(workdir, name: str, config_hash: str) -> Path:
     suffix if that exists). `os.mkdir` fails on an existing directory, so two runs never share
     one, even when started at the same second."""
     workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
+    if not workdir.exists():
+        workdir.mkdir(parents=True)
+        # a fresh workdir (runs/ by default) keeps itself out of git
+        atomic_write_text(workdir / ".gitignore", "# created by jaxvr run\n*\n")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "run"
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     base = f"{safe}-{stamp}-{config_hash}"
