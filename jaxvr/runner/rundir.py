@@ -195,9 +195,12 @@ class Table:
         return format(f, self.fmt.get(col, ".3g"))
 
     def markdown(self) -> str:
-        head = "| " + " | ".join(self.columns) + " |"
+        def esc(text: str) -> str:
+            return text.replace("|", "\\|")
+        head = "| " + " | ".join(esc(c) for c in self.columns) + " |"
         sep = "|" + "|".join("---" for _ in self.columns) + "|"
-        body = ["| " + " | ".join(self.cell(c, v) for c, v in zip(self.columns, r, strict=True))
+        body = ["| " + " | ".join(esc(self.cell(c, v))
+                                  for c, v in zip(self.columns, r, strict=True))
                 + " |" for r in self.rows]
         return "\n".join([head, sep, *body]) + "\n"
 
