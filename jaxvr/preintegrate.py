@@ -86,6 +86,16 @@ def colour_from_means(
     return rgb, alpha
 
 
+def absolute_eps(eps, table: IntegralTable, dtype) -> Float[Array, ""]:
+    """The absolute `eps` of the eps-ratio: `eps * table.tau_scale`, but never below the
+    dtype's smallest normal number when `eps > 0`. Without the floor a table whose largest tau
+    is below ~1e-28 (float32; ~1e-298 float64) underflows `eps * tau_scale` to 0 and the
+    colour of an empty box becomes 0 / 0 = NaN. `eps = 0` stays 0 (the literal ratio)."""
+    eps = jnp.asarray(eps, dtype)
+    scaled = eps * table.tau_scale.astype(dtype)
+    return jnp.where(eps > 0, jnp.maximum(scaled, jnp.finfo(dtype).tiny), scaled)
+
+
 @eqx.filter_jit
 def preintegrate_box(
     tf,
@@ -116,7 +126,7 @@ def preintegrate_box(
     dt = mean.dtype
     d_eff = _optical_scale(d, 0.5 * (s_min + s_max), surfaceness, gradient, dt)
     d_eff = jnp.broadcast_to(d_eff, mean.shape[:-1])
-    eps_abs = jnp.asarray(eps, dt) * table.tau_scale.astype(dt)
+    eps_abs = absolute_eps(eps, table, dt)
     return colour_from_means(mean, d_eff, formula=formula, eps_abs=eps_abs)
 
 
