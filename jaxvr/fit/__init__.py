@@ -1,7 +1,9 @@
 """Fitting transfer functions to target images: losses, regularisers, the solver table and
 the `fit` loop (DESIGN §3, last stage: image vs target -> loss -> optimistix / jaxopt -> TF)."""
 
+from ._cgls import CGLS
 from ._fit import (
+    FIT_RENDER_DEFAULTS,
     STATUSES,
     FitResult,
     fit,
@@ -23,11 +25,13 @@ from ._objective import (
 from ._solvers import SOLVERS
 
 __all__ = [
+    "FIT_RENDER_DEFAULTS",
     "LOSSES",
     "REGULARIZERS",
     "SOLVERS",
     "STATUSES",
     "AbstractRegularizer",
+    "CGLS",
     "FitResult",
     "Laplacian",
     "Objective",

@@ -12,6 +12,7 @@ uninterrupted run would have taken.
 
 import collections
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -29,7 +30,7 @@ import optimistix as optx
 from ..camera import Camera
 from ..integrals import box_mean, integral_table
 from ..preintegrate import DEFAULT_EPS
-from ..render import METHODS
+from ..render import METHODS, render
 from ..tf._base import AbstractTF
 from ..tf.gaussian import GaussianMixture
 from ..tf.grid import Grid
@@ -48,6 +49,14 @@ from ._objective import (
     load_targets,
 )
 from ._solvers import BOUNDED_SOLVERS, CONVERGED, FAILED, make_driver
+
+# Render defaults for fitting (overridden by render_options): one tile per image and no
+# empty-space skipping. A fitted TF (softplus) is never exactly empty, so skipping cannot skip,
+# and it renders batched views one after another; tiles pad small images to a whole tile
+# (measured here: 8 views at 16^2, 64-pixel tiles: forward 0.6 s, gradient 1.2 s; one tile and
+# no skipping: 0.05 s and 0.14 s).
+FIT_RENDER_DEFAULTS = {k: v for k, v in {"tile": None, "skip_empty": False}.items()
+                       if k in inspect.signature(render).parameters}
 
 STATUSES = ("converged", "max_steps", "failed", "nonfinite", "interrupted", "stopped")
 CHECKPOINT_FORMAT = "jaxvr.fit/1"
@@ -409,7 +418,8 @@ def fit(
 
     **Rendering.** `method`, `formula`, `n_slices`/`slice_distance`, `eps`, `surfaceness`,
     `shading` and `render_options` (any other `jaxvr.render` keyword) are passed to
-    `jaxvr.render` at every evaluation.
+    `jaxvr.render` at every evaluation; `FIT_RENDER_DEFAULTS` (one tile, no empty-space
+    skipping) apply unless `render_options` says otherwise.
 
     **Objective.** `loss`: `"l2"` (default; weighted mean squared error on RGBA), `"l1"`, or
     `"l2_over"`/`"l1_over"` (RGB composited over `background`). `regularizers`: `{"tv": w,
@@ -484,7 +494,8 @@ def fit(
                          f"{driver.name!r} needs loss in {LEAST_SQUARES_LOSSES}; use a "
                          f"minimiser ('adam', 'bfgs', 'nonlinear_cg', 'lbfgsb', ...) for L1")
 
-    ropts = dict(render_options or {})
+    ropts = dict(FIT_RENDER_DEFAULTS)
+    ropts.update(render_options or {})
     for k in ("volume", "tf", "camera", "surfaceness", "shading"):
         if k in ropts:
             raise ValueError(f"render_options must not contain {k!r}")
