@@ -87,13 +87,16 @@ def colour_from_means(
 
 
 def absolute_eps(eps, table: IntegralTable, dtype) -> Float[Array, ""]:
-    """The absolute `eps` of the eps-ratio: `eps * table.tau_scale`, but never below the
-    dtype's smallest normal number when `eps > 0`. Without the floor a table whose largest tau
-    is below ~1e-28 (float32; ~1e-298 float64) underflows `eps * tau_scale` to 0 and the
-    colour of an empty box becomes 0 / 0 = NaN. `eps = 0` stays 0 (the literal ratio)."""
+    """The absolute `eps` of the eps-ratio: `eps * table.tau_scale`, but when `eps > 0` never
+    below the square root of the dtype's smallest normal number (float32 1.1e-19, float64
+    1.5e-154). Without a floor a table whose largest tau is below ~1e-28 (float32) underflows
+    `eps * tau_scale` to 0 and an empty box's colour is 0 / 0 = NaN; and the floor must be the
+    square root, because XLA rewrites the derivative's `(a / b) / b` as `a / (b * b)`, which
+    underflows to 0 / 0 for `b` below it. `eps = 0` stays 0 (the literal ratio)."""
     eps = jnp.asarray(eps, dtype)
     scaled = eps * table.tau_scale.astype(dtype)
-    return jnp.where(eps > 0, jnp.maximum(scaled, jnp.finfo(dtype).tiny), scaled)
+    floor = jnp.sqrt(jnp.asarray(jnp.finfo(dtype).tiny, dtype))
+    return jnp.where(eps > 0, jnp.maximum(scaled, floor), scaled)
 
 
 @eqx.filter_jit
