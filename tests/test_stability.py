@@ -13,8 +13,12 @@ domain (near and at +-1e3), at the domain's ends. d: 0, 1e-30, 1e-8, log-uniform
 table (tau, tau c), s_front, s_back and d, all finite.
 """
 
+import atexit
 import functools
+import shutil
+import tempfile
 
+import hypothesis.configuration
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,6 +147,12 @@ def test_sweep_values_and_gradients_finite(dtype, shape, n_tables, n_points):
 # --------------------------------------------------------------------------------------------
 # Hypothesis: single adversarial inputs, shrunk on failure
 # --------------------------------------------------------------------------------------------
+
+# No example database (settings below), and hypothesis's other caches (it stores constants
+# scraped from the source) go to a temporary directory, not into the repository.
+_HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="jaxvr-hypothesis-")
+hypothesis.configuration.set_hypothesis_home_dir(_HYPOTHESIS_HOME)
+atexit.register(shutil.rmtree, _HYPOTHESIS_HOME, ignore_errors=True)
 
 R_HYP = 8
 _tau = st.one_of(st.just(0.0), st.sampled_from([1e-38, 1e-30, 1e-12, 1e-6, 1e6]),
