@@ -31,6 +31,7 @@ solver. The solvers see the residuals scaled to the weighted *sum* of squares
 (`Objective.ls_scale`), so the trust region's initial radius (damping 1) suits `J^T J`.
 """
 
+import contextlib
 from typing import Any
 
 import equinox as eqx
@@ -47,6 +48,13 @@ SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs", "nonlinear_cg", "adam", "lbfg
 LEAST_SQUARES_SOLVERS = ("lm", "gauss_newton", "dogleg")
 BOUNDED_SOLVERS = ("lbfgsb", "projected_gradient")
 BFGS_MAX_PARAMETERS = 20_000
+
+# The trust region of "lm" and "dogleg": grow the radius when the actual reduction is at least
+# 3/4 of the predicted one, accept a step from 1/10 (Nocedal & Wright, Alg. 4.1). optimistix's
+# defaults (0.99 and 0.01, from Gould et al.) almost never grow it on these fits: measured on
+# the CI recovery problem, LM reached 26.5 dB held-out PSNR in 12 steps with them, 46.4 dB
+# with these. Override with solver_options.
+TRUST_REGION_DEFAULTS = {"high_cutoff": 0.75, "low_cutoff": 0.1}
 
 # status codes a step reports (int32 scalars)
 RUNNING, CONVERGED, FAILED = 0, 1, 2
@@ -74,6 +82,34 @@ def _min_fn(y, objective):
 
 def _is_sds(x) -> bool:
     return isinstance(x, jax.ShapeDtypeStruct)
+
+
+def _narrow(state, y):
+    """Floating state leaves wider than the parameters' dtype, cast down to it: optimistix
+    creates its scalars (trust radius, step sizes) in the default float dtype, float64 under
+    `jax_enable_x64`, which breaks float32 fits (lineax then sees a float64 damping term)."""
+    leaves = jax.tree_util.tree_leaves(y)
+    if not leaves:
+        return state
+    dt = jnp.result_type(*leaves)
+
+    def cast(x):
+        if eqx.is_inexact_array(x) and jnp.finfo(x.dtype).bits > jnp.finfo(dt).bits:
+            return x.astype(dt)
+        return x
+
+    return jax.tree_util.tree_map(cast, state)
+
+
+def _same_dtypes(new, old):
+    """`new` with the dtypes of `old` (the compiled step keeps one signature)."""
+    return jax.tree_util.tree_map(lambda n, o: n.astype(o.dtype), new, old)
+
+
+# OPTAX_PROMOTION_NOTE: optax (adam's bias correction `decay ** count`) and jaxopt mix Python
+# floats with int32 counters, which `jax_numpy_dtype_promotion="strict"` (the test
+# configuration) rejects; their steps are traced under standard promotion, and the parameters
+# and state are cast back to their own dtypes after each step.
 
 
 def _allfinite(tree) -> jax.Array:
@@ -113,9 +149,15 @@ class OptimistixDriver(AbstractDriver):
         f_struct, aux_struct = jax.eval_shape(fn, y, objective)
         return self.solver.init(fn, y, objective, {}, f_struct, aux_struct, frozenset())
 
+    def _loose(self):
+        return isinstance(self.solver, optx.OptaxMinimiser)
+
     def init(self, objective, y):
         """Initial solver state (arrays only) at parameters `y`."""
-        return eqx.filter(self._init_full(objective, y), eqx.is_array)
+        with contextlib.ExitStack() as stack:
+            if self._loose():
+                stack.enter_context(jax.numpy_dtype_promotion("standard"))
+            return _narrow(eqx.filter(self._init_full(objective, y), eqx.is_array), y)
 
     def step(self, objective, y, state) -> StepOut:
         """One optimistix `step` + `terminate`, as `optimistix.iterative_solve` does them."""
@@ -123,7 +165,11 @@ class OptimistixDriver(AbstractDriver):
         shapes = eqx.filter_eval_shape(self._init_full, objective, y)
         static = eqx.filter(shapes, _is_sds, inverse=True)
         full = eqx.combine(state, static)
-        new_y, new_state, _ = self.solver.step(fn, y, objective, {}, full, frozenset())
+        with contextlib.ExitStack() as stack:
+            if self._loose():  # optax: see OPTAX_PROMOTION_NOTE
+                stack.enter_context(jax.numpy_dtype_promotion("standard"))
+            new_y, new_state, _ = self.solver.step(fn, y, objective, {}, full, frozenset())
+        new_y = _same_dtypes(new_y, y)
         terminate, result = self.solver.terminate(fn, new_y, objective, {}, new_state,
                                                   frozenset())
         finite = _allfinite(new_y)
@@ -140,8 +186,8 @@ class OptimistixDriver(AbstractDriver):
             loss, loss_y = objective.loss_value(new_y), new_y
         failed = result != optx.RESULTS.successful
         code = jnp.where(failed, FAILED, jnp.where(terminate, CONVERGED, RUNNING))
-        return StepOut(new_y, eqx.filter(new_state, eqx.is_array), loss, loss_y,
-                       code.astype(jnp.int32), result)
+        new_state = _same_dtypes(eqx.filter(new_state, eqx.is_array), state)
+        return StepOut(new_y, new_state, loss, loss_y, code.astype(jnp.int32), result)
 
 
 def _jaxopt_fun(params, objective):
@@ -171,12 +217,16 @@ class JaxoptDriver(AbstractDriver):
     def init(self, objective, y):
         """jaxopt `init_state` at `y` (clipped into the bounds first)."""
         y = jax.tree_util.tree_map(jnp.clip, y, self.lower, self.upper)
-        return self._solver().init_state(y, (self.lower, self.upper), objective)
+        with jax.numpy_dtype_promotion("standard"):  # see OPTAX_PROMOTION_NOTE
+            return _narrow(self._solver().init_state(y, (self.lower, self.upper), objective), y)
 
     def step(self, objective, y, state) -> StepOut:
         """One jaxopt `update`; converged when the solver's error is below its `tol`."""
         solver = self._solver()
-        new_y, new_state = solver.update(y, state, (self.lower, self.upper), objective)
+        with jax.numpy_dtype_promotion("standard"):
+            new_y, new_state = solver.update(y, state, (self.lower, self.upper), objective)
+        new_y = _same_dtypes(new_y, y)
+        new_state = _same_dtypes(new_state, state)
         if self.name == "lbfgsb":
             loss = new_state.value
         else:  # ProximalGradient keeps no value: evaluate it
@@ -220,6 +270,15 @@ def make_driver(solver, *, tf, rtol: float, atol: float, options: dict) -> Abstr
         cls = {"lm": optx.LevenbergMarquardt, "gauss_newton": optx.GaussNewton,
                "dogleg": optx.Dogleg}[solver]
         s = cls(rtol=rtol, atol=atol, linear_solver=cg)
+        keys = ("high_cutoff", "low_cutoff", "high_constant", "low_constant")
+        if solver == "gauss_newton":
+            if any(k in opts for k in keys):
+                raise ValueError("solver_options: trust-region settings do not apply to "
+                                 "gauss_newton (a full step each iteration)")
+        else:
+            tr = dict(TRUST_REGION_DEFAULTS)
+            tr.update({k: float(opts.pop(k)) for k in keys if k in opts})
+            s = eqx.tree_at(lambda m: m.search, s, optx.ClassicalTrustRegion(**tr))
         _no_more(opts, solver)
         return OptimistixDriver(s, name=solver, least_squares=True)
     if solver == "bfgs":
