@@ -34,9 +34,11 @@ def march(fields, spacing, origin, tau, color, lo, hi, eye, forward, right, up, 
     dt = fields.dtype
     u = (jnp.arange(w, dtype=dt) + 0.5 - w / 2) * pixel_size
     v = (h / 2 - jnp.arange(h, dtype=dt) - 0.5) * pixel_size
-    origins = eye + u[None, :, None] * right + v[:, None, None] * up  # (H, W, 3)
-    shape = jnp.asarray(fields.shape[1:][::-1], dt)  # (nx, ny, nz)
-    res = jnp.asarray(tau.shape, dt)
+    b3 = lambda x: x[None, None, :]  # noqa: E731  (3,) or (F,) -> (1, 1, .), no rank promotion
+    origins = b3(eye) + u[None, :, None] * b3(right) + v[:, None, None] * b3(up)  # (H, W, 3)
+    shape = b3(jnp.asarray(fields.shape[1:][::-1], dt))  # (nx, ny, nz)
+    res = b3(jnp.asarray(tau.shape, dt))
+    lo, hi, origin, spacing, forward = b3(lo), b3(hi), b3(origin), b3(spacing), b3(forward)
 
     def body(k, carry):
         rgb, a = carry

@@ -2,6 +2,7 @@
 
     jaxvr run CONFIG [--out DIR] [--set key.path=value ...]   run an experiment config
     jaxvr run --resume RUN_DIR                                finish an interrupted run
+    jaxvr fit [--scene S] [--solver S ...] [--steps N] [...]  fit a TF (a `fit` config)
     jaxvr info                         versions and devices
     jaxvr render [--out DIR] [...]     render the bundled default scene (or a data set) to EXR + PNG
 """
@@ -117,6 +118,26 @@ def _run(args) -> int:
     return _report(run_dir)
 
 
+def _fit(args) -> int:
+    from jaxvr import runner
+
+    data = {"kind": "fit", "name": args.name,
+            "scene": {"name": args.scene, "size": args.size, "image_size": args.image_size},
+            "fit": {"solvers": args.solver or ["lm"], "max_steps": args.steps,
+                    "n_views": args.views, "method": args.method,
+                    "tf_resolution": args.tf_resolution}}
+    try:
+        cfg = runner.parse_config(runner.apply_overrides(data, args.set))
+        print(f"fitting ({', '.join(cfg.fit.solvers)}) on {cfg.scene.name} under {args.out}/",
+              flush=True)
+        run_dir = runner.run(cfg, args.out, resume=not args.new,
+                             progress=False if args.no_progress else None)
+    except (runner.ConfigError, runner.RunDirError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return _report(run_dir)
+
+
 def _report(run_dir) -> int:
     from jaxvr import runner
 
@@ -149,6 +170,24 @@ def main(argv=None) -> int:
                     "even if an unfinished run of the same config is in --out")
     rr.add_argument("--no-progress", action="store_true", help="no progress bars")
     rr.set_defaults(func=_run)
+    ff = sub.add_parser("fit", help="fit a TF to views rendered from a known TF (a fit config; "
+                        "see `jaxvr run` for a config file)")
+    ff.add_argument("--scene", choices=("default", "marschner_lobb", "two_field", "ct_head"),
+                    default="default")
+    ff.add_argument("--solver", action="append", help="repeatable; default lm (see "
+                    "jaxvr.fit.SOLVERS)")
+    ff.add_argument("--steps", type=int, default=15, help="solver steps (default 15)")
+    ff.add_argument("--views", type=int, default=4, help="training views (default 4)")
+    ff.add_argument("--method", choices=("post", "segment", "frustum"), default="frustum")
+    ff.add_argument("--size", type=int, default=32, help="grid points per axis")
+    ff.add_argument("--image-size", type=int, default=32)
+    ff.add_argument("--tf-resolution", type=int, default=16, help="fitted TF bins per axis")
+    ff.add_argument("--name", default="fit")
+    ff.add_argument("--out", default="runs")
+    ff.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE")
+    ff.add_argument("--new", action="store_true")
+    ff.add_argument("--no-progress", action="store_true")
+    ff.set_defaults(func=_fit)
     r = sub.add_parser("render", help="render a bundled scene to EXR and PNG")
     r.add_argument("--scene", choices=SCENES, default="default")
     r.add_argument("--method", choices=("post", "segment", "frustum"), default="frustum")

@@ -13,7 +13,10 @@ import pytest
 from jaxvr import cli, runner
 
 ROOT = Path(__file__).parents[1]
-QUICK_SMALL = ["--set", "scene.size=12", "--set", "scene.image_size=12"]
+QUICK_SMALL = ["--set", "scene.size=10", "--set", "scene.image_size=10",
+               "--set", "scene.tf_resolution=8", "--set", "fit.tf_resolution=4",
+               "--set", "fit.n_slices=6", "--set", "fit.n_views=2", "--set", "fit.max_steps=2",
+               "--set", "fit.cg_steps=2"]
 
 
 def jaxvr_cmd(*args, cwd=ROOT, timeout=600):
@@ -42,7 +45,12 @@ def test_quickstart_runs_end_to_end(quickstart):
     assert runner.read_status(d)["state"] == "complete"
     assert "units computed" in proc.stdout
     cfg = runner.load_config(d / "config.yaml")
-    assert cfg.name == "quickstart" and cfg.scene.size == 12
+    assert cfg.kind == "fit" and cfg.name == "quickstart" and cfg.scene.size == 10
+    metrics = runner.read_json(d / "metrics.json")
+    (table,) = [t for t in metrics["tables"] if t["name"] == "fit"]
+    (row,) = table["rows"]
+    assert row[0] == "lm" and row[2] == 2  # solver, steps
+    assert (d / "arrays" / "fit.lm.ckpt.npz").is_file()
 
 
 def test_run_errors_exit_2_with_the_message(tmp_path, capsys):
@@ -67,6 +75,13 @@ def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
     out = capsys.readouterr().out
     assert f"report: {d / 'index.html'}" in out
     assert {p: p.stat().st_mtime_ns for p in d.rglob("*")} == before
+
+
+def test_fit_command_is_a_thin_wrapper(tmp_path, capsys):
+    assert cli.main(["fit", "--steps", "0", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got 0\n"
+    assert cli.main(["fit", "--solver", "newton", "--out", str(tmp_path)]) == 2
+    assert "fit.solvers[0]: expected one of 'lm'" in capsys.readouterr().err
 
 
 def test_info_lists_versions_and_devices(capsys):
@@ -108,7 +123,7 @@ def test_index_html_renders_in_a_real_browser(quickstart, tmp_path):
     _, d = quickstart
     page = (d / "index.html").read_text()
     n_img = page.count("<img ")
-    assert n_img >= 7  # side-by-side plot, reference, 3 methods, 3 error maps
+    assert n_img >= 9  # 3 plots, 2 targets, 2 fitted views, held-out target and fit
     # a copy of the page (outside the run directory) that records what each <img> loaded
     probe = page.replace("<head>", f'<head><base href="{d.as_uri()}/">', 1)
     probe = probe.replace("</body>", _PROBE + "</body>")

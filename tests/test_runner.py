@@ -1,6 +1,7 @@
 """jaxvr.runner: the config schema and its errors, run directories, resuming, the kinds."""
 
 import hashlib
+import importlib.util
 import os
 import subprocess
 import sys
@@ -286,3 +287,67 @@ def test_index_html_links_only_existing_relative_files(tiny_run):
 def test_yaml_of_a_run_is_safe_load_able(tiny_run):
     _, d, _ = tiny_run
     assert yaml.safe_load((d / "config.yaml").read_text())["kind"] == "render"
+
+
+# ------------------------------------------------------------------------------- the kinds
+
+def _metrics_table(d, name):
+    (t,) = [t for t in runner.read_json(d / "metrics.json")["tables"] if t["name"] == name]
+    return t
+
+
+def test_time_vs_error_tiny(tmp_path):
+    cfg = parse_config({"kind": "time_vs_error", "time_vs_error": {
+        "scenes": [{"name": "marschner_lobb", "size": 8, "image_size": 8, "tf_resolution": 8}],
+        "methods": ["post", "segment"], "formulas": ["kraus"], "n_slices": [4, 8],
+        "tf_resolutions": [8], "reference_subpixels": 1, "peers": ["plain_jax", "vtk"],
+        "error_levels": [0.5, 1e-9], "repeats": 1}})
+    d = runner.run(cfg, tmp_path, progress=False)
+    t = _metrics_table(d, "marschner_lobb.time_to_error")
+    assert [r[0] for r in t["rows"]] == ["post", "segment kraus", "plain_jax"]
+    for r in t["rows"]:
+        assert r[2] is not None and r[2] > 0  # everyone reaches RMSE 0.5 ...
+        assert r[5] is None  # ... nobody 1e-9
+    (plain,) = [r for r in t["rows"] if r[0] == "plain_jax"]
+    assert plain[3] == 1.0  # the ratio to itself
+    assert (d / "plots" / "marschner_lobb.pareto.png").is_file()
+    assert len(_metrics_table(d, "all_variants")["rows"]) == 6
+    notes = runner.read_json(d / "metrics.json")["notes"]
+    assert any(n.startswith("peer vtk skipped") for n in notes) or \
+        importlib.util.find_spec("vtk") is not None
+
+
+@pytest.mark.parametrize("methods, formulas, expected", [
+    (["segment"], ["kraus"], [["segment", "kraus"]]),
+    pytest.param(["post", "segment", "frustum"], ["kraus", "engel", "exact"],
+                 [["post", "-"], ["segment", "kraus"], ["segment", "engel"],
+                  ["segment", "exact"], ["frustum", "kraus"], ["frustum", "engel"]],
+                 marks=pytest.mark.slow),
+])
+def test_gradcheck_tiny(tmp_path, methods, formulas, expected):
+    cfg = parse_config({"kind": "gradcheck", "scene": {"name": "marschner_lobb", "size": 6,
+                                                        "image_size": 5, "tf_resolution": 4},
+                        "gradcheck": {"methods": methods, "formulas": formulas, "n_slices": 4,
+                                      "directions": 2}})
+    d = runner.run(cfg, tmp_path, progress=False)
+    rows = _metrics_table(d, "gradcheck")["rows"]
+    assert [r[:2] for r in rows] == expected
+    for r in rows:
+        assert r[5] == 0 and r[3] < 1e-5 and r[8] is True, r  # finite, matches FD, passes
+
+
+@pytest.mark.slow  # ~100 probes, each compiled: 1-2 minutes on 2 cores
+def test_stability_tiny(tmp_path):
+    cfg = parse_config({"kind": "stability", "stability": {
+        "eps": [0.0, 1e-10], "table_sizes": [8], "decade_lo": -1, "decade_hi": 1,
+        "points_per_decade": 1, "n_segments": 64}})
+    d = runner.run(cfg, tmp_path, progress=False)
+    eps = _metrics_table(d, "eps")["rows"]
+    assert eps[0][4] > 0  # eps = 0: NaN gradients where a segment lies in empty bins
+    assert eps[1][3] == 0 and eps[1][4] == 0  # eps = 1e-10: none
+    deg = _metrics_table(d, "degenerate")["rows"]
+    assert all(r[-1] == 0 and r[-2] == 0 for r in deg)  # no NaN/Inf in any degenerate case
+    dec = _metrics_table(d, "decades")["rows"]
+    assert dec[0][0] == "f32" and dec[0][1] < 1e-6
+    for f in ("eps", "decades", "tables"):
+        assert (d / "plots" / f"{f}.png").is_file()

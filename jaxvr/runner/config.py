@@ -154,22 +154,29 @@ class GradcheckConfig:
     seed: int = _f(0, ge=0)
 
 
+SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs", "nonlinear_cg", "adam", "lbfgsb",
+           "projected_gradient")
+
+
 @dataclass(frozen=True)
 class FitConfig:
-    """Kind `fit`: targets rendered from a known TF, then `jaxvr.fit` from a flat start."""
+    """Kind `fit`: targets rendered from a known TF (the scene's Gaussian mixture), then
+    `jaxvr.fit` of a grid TF from a flat start, once per solver."""
 
-    solver: str = _f("adam")
+    solvers: tuple[str, ...] = _f(("lm",), choices=SOLVERS, nonempty=True)
     method: str = _f("frustum", choices=METHODS)
     formula: str = _f("kraus", choices=("kraus", "engel"))
     n_slices: int = _f(32, ge=2)
-    n_views: int = _f(4, ge=1)
+    n_views: int = _f(4, ge=1, doc="training views on a sphere")
+    validation_views: int = _f(2, ge=0, doc="held-out views for PSNR/SSIM")
     tf_resolution: int = _f(16, ge=2, doc="bins per axis of the fitted grid TF")
-    loss: str = _f("l2")
-    max_steps: int = _f(100, ge=1)
-    learning_rate: float = _f(0.05, gt=0.0)
-    smoothness: float = _f(0.0, ge=0.0, doc="weight of the smoothness regulariser")
-    validation_views: int = _f(2, ge=0)
-    checkpoint_every: int = _f(25, ge=1)
+    initial_tau: float = _f(1.0, gt=0.0, doc="the flat start's extinction")
+    loss: str = _f("l2", choices=("l2", "l1", "l2_over", "l1_over"))
+    max_steps: int = _f(30, ge=1)
+    learning_rate: float = _f(0.05, gt=0.0, doc="adam only")
+    cg_steps: int = _f(20, ge=1, doc="least-squares solvers: CG iterations per step")
+    laplacian: float = _f(0.0, ge=0.0, doc="weight of the Laplacian smoothness regulariser")
+    checkpoint_every: int = _f(5, ge=1)
 
 
 KINDS = ("render", "time_vs_error", "stability", "gradcheck", "fit")
