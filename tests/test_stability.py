@@ -6,7 +6,7 @@ claims hold.
 The sweep (multinerf's shape): per dtype (float32, float64), 1-D: 64 tables x 256 segments
 (16384 inputs); 2-D: 32 tables x 128 boxes (4096). Tables: random log-uniform tau in
 [1e-12, 1e6] with exact zeros, all zero, a single non-zero bin (1e-30 .. 1e6), constant 1e6,
-uniformly tiny (1e-30), 0 / 1e6 alternating, tiny beside huge. Segments: random, on exact bin
+1e-30 beside empty bins, 0 / 1e6 alternating, tiny beside huge. Segments: random, on exact bin
 boundaries, s_front == s_back, back a hair after front (1e-7 .. 1e-38), reversed, outside the
 domain (near and at +-1e3), at the domain's ends. d: 0, 1e-30, 1e-8, log-uniform 1e-6 .. 1e3,
 1e3. Every formula with both lookups: values, and gradients of the summed output w.r.t. the
@@ -59,7 +59,7 @@ def _tables(rng, n, shape):
         elif kind == 3:
             tau = np.full(shape, 1e6)
         elif kind == 4:
-            tau = np.full(shape, 1e-30)
+            tau = np.where(rng.uniform(size=shape) > 0.5, 1e-30, 0.0)
         elif kind == 5:
             tau = np.where(np.indices(shape).sum(0) % 2 == 0, 0.0, 1e6)
         elif kind == 6:
