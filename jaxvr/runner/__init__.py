@@ -90,6 +90,20 @@ def resume(run_dir, *, progress: bool | None = None) -> Path:
     return _execute(run_dir, cfg, progress=progress)
 
 
+def _precision(cfg: Config):
+    """float64 on for the run when a scene asks for it (`scene.dtype: float64`)."""
+    import contextlib
+
+    import jax
+
+    scenes = [cfg.scene] if cfg.scene is not None else []
+    if cfg.time_vs_error is not None:
+        scenes += list(cfg.time_vs_error.scenes)
+    if any(s.dtype == "float64" for s in scenes):
+        return jax.enable_x64(True)
+    return contextlib.nullcontext()
+
+
 def _execute(run_dir: Path, cfg: Config, *, progress) -> Path:
     from . import kinds
     from .report import write_report
@@ -107,7 +121,8 @@ def _execute(run_dir: Path, cfg: Config, *, progress) -> Path:
         env = read_json(run_dir / "environment.json")
         config_yaml = (run_dir / "config.yaml").read_text()
         try:
-            out = kinds.KIND_FUNCTIONS[cfg.kind](ctx, cfg) or {}
+            with _precision(cfg):
+                out = kinds.KIND_FUNCTIONS[cfg.kind](ctx, cfg) or {}
         except BaseException as err:
             status.update(state="failed", failed=_now(), units_computed=ctx.computed,
                           units_reused=ctx.reused,

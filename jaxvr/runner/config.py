@@ -444,3 +444,36 @@ def config_hash(cfg: Config) -> str:
     """A short stable hash of the resolved config (8 hex digits)."""
     blob = json.dumps(to_dict(cfg), sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:8]
+
+
+def schema_markdown() -> str:
+    """A Markdown reference of every section and key (type, range, default, meaning)."""
+    out = []
+    for name, cls in [("(top level)", Config), *_SECTION_TYPES.items()]:
+        out.append(f"### `{name}`\n\n{(cls.__doc__ or '').strip()}\n")
+        out.append("| key | type | default | meaning |\n|---|---|---|---|")
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if name == "(top level)" and f.name in _SECTION_TYPES:
+                continue
+            tp = hints[f.name]
+            meta = f.metadata
+            if typing.get_origin(tp) is tuple:
+                (elem,) = [a for a in typing.get_args(tp) if a is not Ellipsis]
+                kind = "list of " + (elem.__name__ if dataclasses.is_dataclass(elem)
+                                     else _describe(elem, meta))
+            else:
+                kind = _describe(tp, meta)
+            if f.default is dataclasses.MISSING:
+                default = "required"
+            elif dataclasses.is_dataclass(f.default) or (
+                    isinstance(f.default, tuple) and f.default
+                    and dataclasses.is_dataclass(f.default[0])):
+                default = "see configs/"
+            else:
+                default = json.dumps(to_dict(f.default) if isinstance(f.default, tuple)
+                                     else f.default)
+            out.append(f"| `{f.name}` | {kind.replace('|', '/')} | `{default}` | "
+                       f"{meta.get('doc', '')} |")
+        out.append("")
+    return "\n".join(out)
