@@ -128,16 +128,19 @@ def run(ctx, cfg):
     if scene.ndim == 2:
         fig = figure(figsize=(3.0 * (len(results) + 1), 3.0))
         axes = fig.subplots(1, len(results) + 1, squeeze=False)[0]
-        axes[0].imshow(np.asarray(gt.table().tau).T, origin="lower", aspect="auto")
+        gt_tau = np.asarray(gt.table().tau)
+        vmax = float(gt_tau.max()) or 1.0
+        axes[0].imshow(gt_tau.T, origin="lower", aspect="auto", vmin=0, vmax=vmax)
         axes[0].set_title("ground-truth tau", fontsize=8)
         for ax, res in zip(axes[1:], results, strict=True):
             ax.imshow(ctx.load_array(f"fit.{res['solver']}.tau").T, origin="lower",
-                      aspect="auto")
+                      aspect="auto", vmin=0, vmax=vmax)
             ax.set_title(f"{res['solver']} tau", fontsize=8)
         for ax in axes:
             ax.set_xlabel("field 0 bin")
             ax.set_ylabel("field 1 bin")
-        ctx.save_plot("tf", fig, title="TF extinction (value x gradient magnitude)")
+        ctx.save_plot("tf", fig, title="TF extinction (value x gradient magnitude)",
+                      caption="one colour scale: the ground truth's range")
 
     n_show = min(4, len(tgt))
     fig = figure(figsize=(2.0 * n_show, 2.0 * (len(results) + 1)))
