@@ -32,7 +32,13 @@ from jaxtyping import Array, Float
 
 from .camera import Camera, camera_at
 from .integrals import IntegralTable, box_mean, integral_table, point_value
-from .preintegrate import DEFAULT_EPS, colour_from_means, exact_segment, preintegrate_box
+from .preintegrate import (
+    DEFAULT_EPS,
+    absolute_eps,
+    colour_from_means,
+    exact_segment,
+    preintegrate_box,
+)
 from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
 from .volume import Volume
@@ -255,7 +261,7 @@ def _render_single(
     t_out = jnp.where(hit, t_out, jnp.zeros_like(t_out))
     ray_len = jnp.sqrt(jnp.sum(dc * dc, axis=-1))  # world length per unit depth
     depths = depths.astype(dt)
-    eps_abs = jnp.asarray(eps, dt) * table.tau_scale.astype(dt)
+    eps_abs = absolute_eps(eps, table, dt)
     pixel = camera.pixel_size.astype(dt)
 
     # the slabs of every step: [z0, z1], sampled at z (the back end; post: the slab's centre)
