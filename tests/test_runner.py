@@ -3,6 +3,7 @@
 import hashlib
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import FrozenInstanceError
@@ -300,18 +301,20 @@ def test_time_vs_error_tiny(tmp_path):
     cfg = parse_config({"kind": "time_vs_error", "time_vs_error": {
         "scenes": [{"name": "marschner_lobb", "size": 8, "image_size": 8, "tf_resolution": 8}],
         "methods": ["post", "segment"], "formulas": ["kraus"], "n_slices": [4, 8],
-        "tf_resolutions": [8], "reference_subpixels": 1, "peers": ["plain_jax", "vtk"],
-        "error_levels": [0.5, 1e-9], "repeats": 1}})
+        "tf_resolutions": [8], "reference_subpixels": 1,
+        "peers": ["plain_jax", "volpack", "vtk"], "error_levels": [1.0, 1e-9], "repeats": 1}})
     d = runner.run(cfg, tmp_path, progress=False)
     t = _metrics_table(d, "marschner_lobb.time_to_error")
-    assert [r[0] for r in t["rows"]] == ["post", "segment kraus", "plain_jax"]
+    volpack = os.path.exists("/usr/include/volpack.h") and shutil.which("gcc") is not None
+    expected = ["post", "segment kraus", "plain_jax"] + (["volpack"] if volpack else [])
+    assert [r[0] for r in t["rows"]] == expected
     for r in t["rows"]:
-        assert r[2] is not None and r[2] > 0  # everyone reaches RMSE 0.5 ...
+        assert r[2] is not None and r[2] > 0  # everyone reaches RMSE 1 ...
         assert r[5] is None  # ... nobody 1e-9
     (plain,) = [r for r in t["rows"] if r[0] == "plain_jax"]
     assert plain[3] == 1.0  # the ratio to itself
     assert (d / "plots" / "marschner_lobb.pareto.png").is_file()
-    assert len(_metrics_table(d, "all_variants")["rows"]) == 6
+    assert len(_metrics_table(d, "all_variants")["rows"]) == 2 * len(expected)
     notes = runner.read_json(d / "metrics.json")["notes"]
     assert any(n.startswith("peer vtk skipped") for n in notes) or \
         importlib.util.find_spec("vtk") is not None

@@ -13,8 +13,9 @@ the table of all variants.
 
 Peers are Python files in the source tree's `experiments/` directory (loaded by path: nothing in
 `jaxvr/` imports them as a package): `plain_marcher.py` (`plain_jax`), `volpack_peer.py`
-(`volpack`), `vtk_peer.py` (`vtk`). Each has `NAME`, optional `unavailable(ndim) -> reason |
-None`, and either `make_renderer(volume, table, camera, n_slices) -> callable` (timed here) or
+(`volpack`, a C harness built with gcc; 1-D TFs), `vtk_peer.py` (`vtk`, not written yet).
+Each has `NAME`, optional `unavailable(ndim) -> reason | None`, and either
+`make_renderer(volume, table, camera, n_slices) -> callable` (timed here) or
 `measure(volume, table, camera, n_slices, repeats) -> (image, timing)` (times itself).
 """
 
