@@ -56,7 +56,7 @@ def main(argv=None):
     p.add_argument("--target", default=None, help="painted target EXR (default: paint one)")
     p.add_argument("--small", action="store_true", help="tiny sizes for a smoke test")
     p.add_argument("--size", type=int, default=None)
-    p.add_argument("--solver", default="lbfgsb")
+    p.add_argument("--solver", default="lm")
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--tv", type=float, default=1e-4, help="total-variation weight")
     p.add_argument("--out", default="out/fit_painted_target")

@@ -79,7 +79,11 @@ class FitResult:
       exception. `message`: a sentence saying what happened.
     - `steps`: solver steps taken in total (including those before a resume); `best_step`.
     - `loss`: the objective at `tf`; `history`: `{"loss": (steps,)}` objective per step (and
-      `"grad_norm"` `(steps,)` with `track_gradients=True`; NaN/Inf where non-finite).
+      `"grad_norm"` `(steps,)` with `track_gradients=True`; NaN/Inf where non-finite). Entry k
+      is the objective at the iterate the solver holds after step k + 1: its last accepted
+      point for the optimistix trust-region and line-search solvers (whose first step only
+      evaluates the start, so entry 0 is the start's loss), the new point for jaxopt, and the
+      step's input for adam (optax reports the loss where it took the gradient).
     - `timings`: seconds: `compile` (ahead-of-time compile of init and step, 0 when reused),
       `init`, `run` (all steps), `per_step`, `metrics`, `total`.
     - `renders` `(N, H, W, 4)` at the training views; `val_renders` `(M, H, W, 4)` at the

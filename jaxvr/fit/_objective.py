@@ -286,7 +286,9 @@ class Objective(eqx.Module):
     render_options: tuple = eqx.field(static=True)  # sorted (name, value) pairs
     loss: str = eqx.field(static=True)
     background: tuple[float, float, float] = eqx.field(static=True)
-    ls_scale: float = eqx.field(static=True)  # sqrt(C sum W): residuals * this = weighted sums
+    # sqrt(C sum W): the solvers see residuals * ls_scale and objectives * ls_scale**2, i.e.
+    # weighted sums instead of means (same optimum, curvature of order one)
+    ls_scale: float = eqx.field(static=True)
 
     @staticmethod
     def build(volume, cameras, targets, tf, *, masks, weights, loss, background, regularizers,

@@ -27,8 +27,12 @@ normal equations with Jacobian-vector and transposed products only, `cg_steps` i
 most (a truncated, inexact Newton step). `solver_options["linear_solver"]`: `"cgls"` (default,
 `_cgls.CGLS`: safeguarded, see there) or `"normal_cg"` (`lx.Normal(lx.CG(0, 0, max_steps))`,
 what `lineax.NormalCG` is; that name is deprecated in lineax 0.1.1 and warns), or any lineax
-solver. The solvers see the residuals scaled to the weighted *sum* of squares
-(`Objective.ls_scale`), so the trust region's initial radius (damping 1) suits `J^T J`.
+solver. Every solver sees the objective scaled from a weighted mean
+to a weighted *sum* (`Objective.ls_scale`: residuals times it, the minimisers' objective times
+its square; the same optimum), so `J^T J` and the Hessian are of order one against the trust
+region's initial damping of 1, BFGS's identity start and the line searches' unit first step.
+Measured on the CI recovery problem with the mean itself: BFGS and NonlinearCG moved the loss
+from 0.0555 to 0.054 in 100 steps.
 """
 
 import contextlib
@@ -77,7 +81,13 @@ def _ls_fn(y, objective):
 
 
 def _min_fn(y, objective):
-    return objective.loss_value(y), None
+    # the weighted *sum* (see `Objective.ls_scale`): the same optimum, a Hessian of order one
+    # for BFGS's identity start and unit line-search steps
+    return objective.loss_value(y) * _sum_scale(objective), None
+
+
+def _sum_scale(objective):
+    return jnp.asarray(objective.ls_scale**2, objective.targets.dtype)
 
 
 def _is_sds(x) -> bool:
@@ -176,12 +186,12 @@ class OptimistixDriver(AbstractDriver):
         result = optx.RESULTS.where(finite, result, optx.RESULTS.nonfinite)
         f_info = getattr(new_state, "f_info", None)
         if f_info is not None:  # Gauss-Newton family, quasi-Newton, gradient methods
-            loss = f_info.as_min()
+            loss = f_info.as_min() / _sum_scale(objective)
             if self.least_squares:
-                loss = 2 * loss / jnp.asarray(objective.ls_scale**2, loss.dtype)
+                loss = 2 * loss
             loss_y = new_y
         elif isinstance(self.solver, optx.OptaxMinimiser):  # f at the step's input
-            loss, loss_y = new_state.f, y
+            loss, loss_y = new_state.f / _sum_scale(objective), y
         else:
             loss, loss_y = objective.loss_value(new_y), new_y
         failed = result != optx.RESULTS.successful
@@ -191,7 +201,7 @@ class OptimistixDriver(AbstractDriver):
 
 
 def _jaxopt_fun(params, objective):
-    return objective.loss_value(params)
+    return objective.loss_value(params) * _sum_scale(objective)
 
 
 class JaxoptDriver(AbstractDriver):
@@ -228,7 +238,7 @@ class JaxoptDriver(AbstractDriver):
         new_y = _same_dtypes(new_y, y)
         new_state = _same_dtypes(new_state, state)
         if self.name == "lbfgsb":
-            loss = new_state.value
+            loss = new_state.value / _sum_scale(objective)
         else:  # ProximalGradient keeps no value: evaluate it
             loss = objective.loss_value(new_y)
         finite = _allfinite(new_y) & jnp.isfinite(loss)
