@@ -10,13 +10,23 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
+@jax.custom_jvp
 def opacity_from_depth(x: Float[Array, "*b"]) -> Float[Array, "*b"]:
     """Opacity `1 - exp(-x)` of an optical depth `x >= 0`, computed as `-expm1(-x)`.
 
-    In float32, `1 - exp(-x)` is exactly 0 for `x` below about 6e-8; `-expm1(-x)` keeps full
-    relative precision down to the smallest normal number. Shape is preserved.
+    In float32, `1 - exp(-x)` is exactly 0 for `x` below about 3e-8; `-expm1(-x)` keeps full
+    relative precision down to the smallest normal number. The derivative is `exp(-x)`, given
+    explicitly: JAX differentiates `expm1(y)` as `expm1(y) + 1`, which cancels to exactly 0 once
+    `exp(-x)` is below one ulp of 1 (x > ~17 in float32, ~37 in float64), so deep segments would
+    lose their opacity gradient. Shape is preserved.
     """
     return -jnp.expm1(-x)
+
+
+@opacity_from_depth.defjvp
+def _opacity_from_depth_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return -jnp.expm1(-x), jnp.exp(-x) * dx
 
 
 def attenuated_length(x: Float[Array, "*b"]) -> Float[Array, "*b"]:

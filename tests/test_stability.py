@@ -271,3 +271,14 @@ def test_e_float32_alpha():
     assert m["kraus32_min_colour"] > 0.0
     assert m["kraus32_vs_64_max_rel"] < 1e-5
     assert m["naive32_max_colour"] == 0.0
+
+
+def test_opacity_gradient_survives_deep_segments():
+    """d alpha / d x = exp(-x) stays positive (and exact) for deep segments in float32; JAX's
+    own derivative of expm1 cancels to 0 beyond x ~ 17."""
+    from jaxvr._numerics import opacity_from_depth
+
+    x = jnp.asarray([1.0, 17.0, 20.0, 40.0, 80.0], jnp.float32)
+    g = jax.vmap(jax.grad(opacity_from_depth))(x)
+    np.testing.assert_allclose(np.asarray(g), np.exp(-np.asarray(x, np.float64)), rtol=1e-6)
+    assert np.all(np.asarray(g) > 0)
