@@ -276,12 +276,12 @@ def test_no_nan_in_degenerate_scenes(method):
     for vol in (ml, const):
         for name, tf in tfs.items():
             for cam in cams:
-                def loss(raw, tf=tf, vol=vol, cam=cam):
+                def image(raw, tf=tf, vol=vol, cam=cam):
                     t = jaxvr.Grid(raw, tf.raw_color, tf.domain, parameterization="bounded")
-                    return jnp.sum(render(vol, t, cam, method=method, n_slices=8))
-                val, grad = jax.value_and_grad(loss)(tf.raw_tau)
-                assert_finite((val, grad), what=f"{name} {method}")
-                img = render(vol, tf, cam, method=method, n_slices=8)
+                    return render(vol, t, cam, method=method, n_slices=8)
+                img, vjp = jax.vjp(image, tf.raw_tau)
+                (grad,) = vjp(jnp.ones_like(img))  # the gradient of the image's sum
+                assert_finite((img, grad), what=f"{name} {method}")
                 assert float(img.min()) >= 0 and float(img[..., 3].max()) <= 1 + 1e-12
     img = render(ml, tfs["opaque"], cams[0], method=method, n_slices=8)
     assert float(img[..., 3].max()) == pytest.approx(1.0)
