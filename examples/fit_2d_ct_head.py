@@ -83,7 +83,7 @@ def main(argv=None):
     truth = bone_skin_tf(vol)
     render = dict(method="frustum", formula="kraus", n_slices=n_slices)
     cams = views(vol, n_views, size, held_out=False)
-    vcams = views(vol, 2 if small else 4, size, held_out=True)
+    vcams = views(vol, n_views, size, held_out=True)  # as many (one compiled render)
     targets = jaxvr.render(vol, truth, cams, **render, **FIT_RENDER_DEFAULTS)
     vtargets = jaxvr.render(vol, truth, vcams, **render, **FIT_RENDER_DEFAULTS)
 

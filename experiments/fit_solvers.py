@@ -137,28 +137,33 @@ def solver_table(cfg: Config, only) -> list[str]:
 
 
 def formula_table(cfg: Config) -> list[str]:
-    rows = ["| formula | start | targets | status | steps | non-finite gradients | final loss "
+    rows = ["| formula | start | solver | status | steps | non-finite gradients | final loss "
             "| held-out PSNR | message |", "|---|---|---|---|---|---|---|---|---|"]
-    solver = cfg.formula_solver
-    steps, options = cfg.formula_steps, cfg.steps[solver][1]
-    cases = [("kraus", None, "flat", 1.0), ("engel", None, "flat", 1.0),
-             ("kraus", 0.0, "flat", 1.0), ("kraus", None, "zero", 0.0),
-             ("engel", None, "zero", 0.0), ("kraus", 0.0, "zero", 0.0)]
+    main = (cfg.formula_solver, cfg.formula_steps)
+    starts = {"flat": ("flat tau=1 (softplus)", 1.0, "softplus"),
+              "zero": ("all-zero, softplus (tau floor 1e-6)", 0.0, "softplus"),
+              "zero_bounded": ("all-zero, bounded (tau = 0 exactly)", 0.0, "bounded")}
+    cases = [("kraus", None, "flat", main), ("engel", None, "flat", main),
+             ("kraus", 0.0, "flat", main), ("kraus", None, "zero", main),
+             ("engel", None, "zero", main), ("kraus", 0.0, "zero", main),
+             ("kraus", None, "zero", ("adam", 3 * cfg.formula_steps)),
+             ("kraus", None, "zero_bounded", ("lbfgsb", 3 * cfg.formula_steps)),
+             ("engel", None, "zero_bounded", ("lbfgsb", 3 * cfg.formula_steps)),
+             ("kraus", 0.0, "zero_bounded", ("lbfgsb", 3 * cfg.formula_steps))]
     problems = {}
-    for formula, eps, start, tau in cases:
-        key = formula
-        if key not in problems:
-            problems[key] = problem(cfg, formula)
-        p = problems[key]
+    for formula, eps, start, (solver, steps) in cases:
+        if formula not in problems:
+            problems[formula] = problem(cfg, formula)
+        p = problems[formula]
         label = f"{formula}" + (" eps=0" if eps == 0.0 else "")
-        print(f"[{cfg.name}] {label}, {start} start ...", flush=True)
-        r = run_fit(p, cfg, solver, steps, options, tau=tau, formula=formula, eps=eps,
-                    track=True)
+        text, tau, param = starts[start]
+        print(f"[{cfg.name}] {label}, {text}, {solver} ...", flush=True)
+        r = run_fit(p, cfg, solver, steps, cfg.steps[solver][1], tau=tau,
+                    parameterization=param, formula=formula, eps=eps, track=True)
         g = r.history["grad_norm"]
         bad = int(np.sum(~np.isfinite(g)))
         print("   " + r.summary().replace("\n", "\n   "), flush=True)
-        start_s = "flat tau=1" if start == "flat" else "all-zero (tau floor 1e-6)"
-        rows.append(f"| {label} | {start_s} | {formula} renders | {r.status} | {r.steps} | "
+        rows.append(f"| {label} | {text} | {solver} | {r.status} | {r.steps} | "
                     f"{bad} of {len(g)} | {fmt(r.loss)} | {r.metrics['val_psnr']:.2f} | "
                     f"{r.message} |")
     return rows
@@ -194,10 +199,11 @@ def main(argv=None):
     if table2:
         lines += [
             "## The eps-ratio (kraus) against Engel's colour and eps = 0", "",
-            f"Solver {cfg.formula_solver}, {cfg.formula_steps} steps, the gradient of the "
-            "objective evaluated at every iterate. Targets are rendered with the formula "
-            "being fitted (each can be matched exactly). The all-zero start is "
-            "`Grid.constant(tau=0)`, which a softplus grid floors at tau = 1e-6.", "",
+            "The same recovery fit with each colour formula, the gradient of the objective "
+            "evaluated at every iterate (`track_gradients=True`). Targets are rendered with "
+            "the formula being fitted (each can be matched exactly). All-zero starts: "
+            "`Grid.constant(tau=0)`, which a softplus grid floors at tau = 1e-6, and a "
+            "bounded grid holding exact zeros (fitted with jaxopt's L-BFGS-B in its box).", "",
             *table2, ""]
     text = "\n".join(lines)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

@@ -21,6 +21,7 @@ import jaxvr
 from jaxvr.fit import (
     CGLS,
     FIT_RENDER_DEFAULTS,
+    SOLVERS,
     FitResult,
     Laplacian,
     Objective,
@@ -68,7 +69,7 @@ def problem():
     g1 = float(np.ceil(vol.value_range(field=1)[1] * 10) / 10)
     truth = ground_truth(g1)
     cams = jaxvr.orbit(N_VIEWS, radius=3.0, image_size=(SIZE, SIZE), width=2.4)
-    vcams = held_out_cameras(4, SIZE)
+    vcams = held_out_cameras(N_VIEWS, SIZE)  # as many as training views: one compiled render
     targets = np.asarray(jaxvr.render(vol, truth, cams, **RENDER, **FIT_RENDER_DEFAULTS))
     vtargets = np.asarray(jaxvr.render(vol, truth, vcams, **RENDER, **FIT_RENDER_DEFAULTS))
     domain = truth.domain
@@ -248,7 +249,7 @@ def test_bad_targets_raise_clear_errors(problem):
 
 # Measured here (see docs/fit-solvers.md): what the CI problem reaches with this budget.
 RECOVERY_SOLVER, RECOVERY_STEPS, RECOVERY_OPTIONS = "lm", 12, {"cg_steps": 10}
-RECOVERY_MIN_VAL_PSNR = 27.0
+RECOVERY_MIN_VAL_PSNR = 40.0
 
 
 @pytest.fixture(scope="module")
@@ -364,3 +365,40 @@ def test_example_runs_small(example_runs, name):
     if "skipping" in text:
         pytest.skip(text.strip().splitlines()[-1])
     assert any(f.endswith(".png") for f in os.listdir(out)), text
+
+
+# --------------------------------------------------------------------------------------------
+# every solver runs under the strict test configuration (slow: one compile each)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_every_solver_takes_steps(solver):
+    vol = jaxvr.datasets.default_scene(n=12)
+    cams = jaxvr.orbit(2, radius=3.0, image_size=(6, 6), width=2.4)
+    dom = [(0.0, 1.0), (0.0, 3.2)]
+    truth = jaxvr.Grid.constant((4, 4), domain=dom, tau=2.0, color=(0.9, 0.5, 0.2))
+    tgt = np.asarray(jaxvr.render(vol, truth, cams, n_slices=8, **FIT_RENDER_DEFAULTS))
+    r = fit(vol, cams, tgt, jaxvr.Grid.constant((4, 4), domain=dom), solver=solver,
+            max_steps=4, n_slices=8, progress=False)
+    assert r.status in ("max_steps", "converged"), r.message
+    assert r.loss < r.history["loss"][0]
+
+
+@pytest.mark.slow
+def test_recovery_32x32_grid_at_64px_reaches_40_db():
+    """The issue's recovery claim at a larger size: 64^3 scene, 8 views at 64^2, 64 slices,
+    a 32 x 32 grid from the flat start, LM 30 steps: held-out PSNR >= 40 dB."""
+    vol = jaxvr.datasets.default_scene(n=64)
+    g1 = float(np.ceil(vol.value_range(field=1)[1] * 10) / 10)
+    truth = ground_truth(g1)
+    render = dict(method="frustum", formula="kraus", n_slices=64)
+    cams = jaxvr.orbit(8, radius=3.0, image_size=(64, 64), width=2.4)
+    vcams = held_out_cameras(4, 64)
+    tgt = np.asarray(jaxvr.render(vol, truth, cams, **render, **FIT_RENDER_DEFAULTS))
+    vtgt = np.asarray(jaxvr.render(vol, truth, vcams, **render, **FIT_RENDER_DEFAULTS))
+    r = fit(vol, cams, tgt, flat_start(truth.domain, bins=32), solver="lm", max_steps=30,
+            solver_options={"cg_steps": 20}, validation=(vcams, vtgt), ground_truth_tf=truth,
+            progress=False, **render)
+    print("\n" + r.summary())
+    assert r.metrics["val_psnr"] >= 40.0

@@ -37,9 +37,10 @@ def _axpy(alpha, x, y):
 
 
 class CGLS(lx.AbstractLinearSolver):
-    """Least-squares solution of `A x = b` by CGLS: `max_steps` iterations at most, stopping
-    early when `|A^T r| <= rtol |A^T b|` or when the curvature `|A p|**2` vanishes. Works on
-    pytrees; `A` may be rectangular and rank deficient. Keyword-only: `max_steps`, `rtol`."""
+    """Least-squares solution of `A x = b` by CGLS, `A` `(m, n)` (any pytree structures, e.g.
+    residuals `(M,)` by TF parameters): `max_steps` iterations at most, stopping early when
+    `|A^T r| <= rtol |A^T b|` or when the curvature `|A p|**2` vanishes. `A` may be
+    rectangular and rank deficient. Keyword-only: `max_steps`, `rtol`."""
 
     max_steps: int = eqx.field(static=True, kw_only=True)
     rtol: float = eqx.field(static=True, default=0.0, kw_only=True)

@@ -340,8 +340,8 @@ def tf_error(fitted: AbstractTF, truth, *, volume: Volume | None = None) -> dict
 
 def to_bounded(tf: AbstractTF) -> AbstractTF:
     """The same TF with `parameterization="bounded"` (physical values as raw parameters, box
-    bounds from `bounds()`), for jaxopt's box-constrained solvers. Grid, GaussianMixture and
-    PiecewiseLinear convert; bounded TFs are returned as they are."""
+    bounds from `bounds()`), for jaxopt's box-constrained solvers: the same table `(R..., 4)`.
+    Grid, GaussianMixture and PiecewiseLinear convert; bounded TFs are returned as they are."""
     if getattr(tf, "parameterization", "bounded") == "bounded":
         return tf
     if isinstance(tf, Grid):
@@ -622,7 +622,7 @@ def fit(
                    train_ssim_per_view=tm["ssim_per_view"])
     val_renders = None
     if val is not None:
-        val_renders = np.asarray(objective.render(best_y, val[0]), np.float32)
+        val_renders = np.asarray(objective.render(best_y, cameras=val[0]), np.float32)
         vm = image_metrics(compared(val_renders), compared(val[1]))
         metrics.update(val_psnr=vm["psnr"], val_ssim=vm["ssim"],
                        val_psnr_per_view=vm["psnr_per_view"],

@@ -273,7 +273,9 @@ def composite(img: Array, background) -> Array:
 
 class Objective(eqx.Module):
     """Everything a solver needs to evaluate the fit objective at raw TF parameters `params`
-    (the inexact array leaves of the TF, `eqx.partition(tf, eqx.is_inexact_array)[0]`)."""
+    (the inexact array leaves of the TF, `eqx.partition(tf, eqx.is_inexact_array)[0]`):
+    the volume, the batched cameras, targets `(N, H, W, C)` and per-pixel weights `(N, H, W)`.
+    Build with `Objective.build`."""
 
     volume: Volume
     cameras: Camera
@@ -320,7 +322,7 @@ class Objective(eqx.Module):
         """The TF module at raw parameters `params` (a pytree of arrays)."""
         return eqx.combine(params, self.tf_static)
 
-    def render(self, params, cameras: Camera | None = None) -> Float[Array, "N H W 4"]:
+    def render(self, params, *, cameras: Camera | None = None) -> Float[Array, "N H W 4"]:
         """Renders `(N, H, W, 4)` of the TF at `params` (training cameras by default)."""
         cams = self.cameras if cameras is None else cameras
         return render(self.volume, self.tf(params), cams, surfaceness=self.surfaceness,
