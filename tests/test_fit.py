@@ -232,8 +232,8 @@ def test_bad_targets_raise_clear_errors(problem):
         fit(vol, cams, tgt, tf, weights=np.ones(3), progress=False)
     with pytest.raises(ValueError, match=r"weights: .* >= 0"):
         fit(vol, cams, tgt, tf, weights=-np.ones(8), progress=False)
-    with pytest.raises(ValueError, match=r"validation\[1\] \(targets\): 8 target views"):
-        fit(vol, cams, tgt, tf, validation=(problem["vcams"], tgt), progress=False)
+    with pytest.raises(ValueError, match=r"validation\[1\] \(targets\): 5 target views"):
+        fit(vol, cams, tgt, tf, validation=(problem["vcams"], tgt[:5]), progress=False)
     with pytest.raises(ValueError, match="not a sum of squares"):
         fit(vol, cams, tgt, tf, loss="l1", solver="lm", progress=False)
     with pytest.raises(ValueError, match="solver must be one of"):
