@@ -388,17 +388,16 @@ def test_every_solver_takes_steps(solver):
 @pytest.mark.slow
 def test_recovery_32x32_grid_at_64px_reaches_40_db():
     """The issue's recovery claim at a larger size: 64^3 scene, 8 views at 64^2, 64 slices,
-    a 32 x 32 grid from the flat start, LM 30 steps: held-out PSNR >= 40 dB."""
+    a 32 x 32 grid from the flat start, BFGS 150 steps: held-out PSNR >= 40 dB."""
     vol = jaxvr.datasets.default_scene(n=64)
     g1 = float(np.ceil(vol.value_range(field=1)[1] * 10) / 10)
     truth = ground_truth(g1)
     render = dict(method="frustum", formula="kraus", n_slices=64)
     cams = jaxvr.orbit(8, radius=3.0, image_size=(64, 64), width=2.4)
-    vcams = held_out_cameras(4, 64)
+    vcams = held_out_cameras(8, 64)
     tgt = np.asarray(jaxvr.render(vol, truth, cams, **render, **FIT_RENDER_DEFAULTS))
     vtgt = np.asarray(jaxvr.render(vol, truth, vcams, **render, **FIT_RENDER_DEFAULTS))
-    r = fit(vol, cams, tgt, flat_start(truth.domain, bins=32), solver="lm", max_steps=30,
-            solver_options={"cg_steps": 20}, validation=(vcams, vtgt), ground_truth_tf=truth,
-            progress=False, **render)
+    r = fit(vol, cams, tgt, flat_start(truth.domain, bins=32), solver="bfgs", max_steps=150,
+            validation=(vcams, vtgt), ground_truth_tf=truth, progress=False, **render)
     print("\n" + r.summary())
     assert r.metrics["val_psnr"] >= 40.0
