@@ -248,7 +248,7 @@ def _render_single(
     dt = volume.dtype
     corners = method == "frustum"
     h, w = camera.image_size
-    ts = int(tile) if tile else max(h, w)
+    ts = min(int(tile), max(h, w)) if tile else max(h, w)  # never pad past one whole image
     n_ty, n_tx = -(-h // ts), -(-w // ts)
     hp, wp = n_ty * ts, n_tx * ts
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
