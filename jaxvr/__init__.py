@@ -5,6 +5,9 @@ The public API is this flat namespace; see the README for a tour.
 
 from . import datasets, io
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
+
+# `jaxvr.fit` is the function (the subpackage stays importable as `jaxvr.fit` for its names)
+from .fit import FitResult, Laplacian, Sparsity, TotalVariation, fit, to_bounded
 from .integrals import (
     IntegralTable,
     box_integral,
@@ -33,6 +36,10 @@ __all__ = [
     "METHODS",
     "AbstractTF",
     "Camera",
+    "FitResult",
+    "Laplacian",
+    "Sparsity",
+    "TotalVariation",
     "Phong",
     "Volume",
     "camera_at",
@@ -55,9 +62,11 @@ __all__ = [
     "box_mean",
     "colour_from_means",
     "exact_segment",
+    "fit",
     "integral_table",
     "prefix_sum",
     "preintegrate",
     "preintegrate_box",
     "summed_area_table",
+    "to_bounded",
 ]
