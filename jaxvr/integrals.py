@@ -173,12 +173,7 @@ def box_integral(
     `"nearest"` rounds each corner to the nearest table corner, as the paper's GPU did.
     Returns `(..., 4)`: `Delta T` then `Delta K`.
     """
-    table = _as_table(tf)
-    _check_points(table, s_lo, "s_lo")
-    _check_points(table, s_hi, "s_hi")
-    if lookup not in LOOKUPS:
-        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
-    ulo, uhi = table.to_bins(s_lo), table.to_bins(s_hi)
+    table, ulo, uhi = _box_in_bins(tf, s_lo, s_hi, lookup)
     f = table.ndim
     if lookup == "nearest":
         ulo, uhi = _snap(table, ulo), _snap(table, uhi)
@@ -188,6 +183,17 @@ def box_integral(
 
     return _inclusion_exclusion(corner, [ulo[..., a] for a in range(f)],
                                 [uhi[..., a] for a in range(f)], f)
+
+
+def _box_in_bins(tf, s_lo, s_hi, lookup: str):
+    """The integral table of `tf` and the box corners `(..., F)` in bin coordinates, after
+    checking the points' field axis and the lookup name (shared by the box functions)."""
+    table = _as_table(tf)
+    _check_points(table, s_lo, "s_lo")
+    _check_points(table, s_hi, "s_hi")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    return table, table.to_bins(s_lo), table.to_bins(s_hi)
 
 
 def _snap(table: IntegralTable, u):
@@ -223,12 +229,7 @@ def box_mean(
     guards against (a box narrower than a texel averages to 0 or to twice the value).
     `s_lo <= s_hi` is not required: each axis is sorted first.
     """
-    table = _as_table(tf)
-    _check_points(table, s_lo, "s_lo")
-    _check_points(table, s_hi, "s_hi")
-    if lookup not in LOOKUPS:
-        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
-    u1, u2 = table.to_bins(s_lo), table.to_bins(s_hi)
+    table, u1, u2 = _box_in_bins(tf, s_lo, s_hi, lookup)
     ulo, uhi = jnp.minimum(u1, u2), jnp.maximum(u1, u2)
     if lookup == "nearest":
         return _box_mean_nearest(table, ulo, uhi, min_texel)
