@@ -304,30 +304,14 @@ def _render_single(
 
         def colour(prev, cur, z0, z1):
             d = inside_length(z0, z1)
-            if method == "post":
-                mean = point_value(table, cur, interpolation="nearest" if lookup == "nearest"
-                                   else "linear")
-                return colour_from_means(mean, d, formula="kraus", eps_abs=eps_abs)
-            if method == "segment" and formula == "exact":
-                return exact_segment(table, prev, cur, d)
             grad = None
-            if method == "segment":
-                s_min, s_max = jnp.minimum(prev, cur), jnp.maximum(prev, cur)
-            else:
-                s_min = jnp.minimum(jnp.min(_quad(prev), axis=0), jnp.min(_quad(cur), axis=0))
-                s_max = jnp.maximum(jnp.max(_quad(prev), axis=0), jnp.max(_quad(cur), axis=0))
-                if surfaceness is not None or shading is not None:
-                    dz = jnp.broadcast_to(jnp.maximum(z1 - z0, 1e-30 * jnp.ones_like(z1)), size)
-                    grad = _eye_gradient_frustum(prev, cur, pixel_size_at(z0),
-                                                 pixel_size_at(z1), dz)
-            rgb, alpha = preintegrate_box(
-                table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup,
-                min_texel=min_texel, surfaceness=surfaceness,
-                gradient=None if surfaceness is None else _safe_norm(grad),
-            )
-            if shading is not None:
-                rgb = _shade(rgb, alpha, grad, shading)
-            return rgb, alpha
+            if method == "frustum" and (surfaceness is not None or shading is not None):
+                dz = jnp.broadcast_to(jnp.maximum(z1 - z0, 1e-30 * jnp.ones_like(z1)), size)
+                grad = _eye_gradient_frustum(prev, cur, pixel_size_at(z0),
+                                             pixel_size_at(z1), dz)
+            return _classify(table, prev, cur, d, grad, method=method, formula=formula,
+                             eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
+                             surfaceness=surfaceness, shading=shading)
 
         def step(carry, xs):
             acc, prev = carry
@@ -375,6 +359,33 @@ def _render_single(
         out = jax.lax.map(render_tile, tiled)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
     return img[:h, :w]
+
+
+def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, lookup, min_texel,
+              surfaceness, shading):
+    """Premultiplied `rgb` `(H, W, 3)` and `alpha` `(H, W)` of one slab from its samples:
+    `post` classifies `cur` `(H, W, F)`; `segment` pre-integrates the pair `prev`, `cur`
+    `(H, W, F)`; `frustum` the box of the 8 corner samples `prev`, `cur` `(H + 1, W + 1, F)`,
+    with the eye-space gradient `grad` `(H, W, F, 3)` (or None) for surfaceness and shading.
+    `d` `(H, W)`: the slab's length along each pixel's ray. Shared by both slicings."""
+    if method == "post":
+        mean = point_value(table, cur, interpolation="nearest" if lookup == "nearest"
+                           else "linear")
+        return colour_from_means(mean, d, formula="kraus", eps_abs=eps_abs)
+    if method == "segment" and formula == "exact":
+        return exact_segment(table, prev, cur, d)
+    if method == "segment":
+        s_min, s_max = jnp.minimum(prev, cur), jnp.maximum(prev, cur)
+    else:
+        s_min = jnp.minimum(jnp.min(_quad(prev), axis=0), jnp.min(_quad(cur), axis=0))
+        s_max = jnp.maximum(jnp.max(_quad(prev), axis=0), jnp.max(_quad(cur), axis=0))
+    rgb, alpha = preintegrate_box(
+        table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
+        surfaceness=surfaceness, gradient=None if surfaceness is None else _safe_norm(grad),
+    )
+    if shading is not None:
+        rgb = _shade(rgb, alpha, grad, shading)
+    return rgb, alpha
 
 
 def _quad(s):
