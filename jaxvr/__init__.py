@@ -26,6 +26,7 @@ from .preintegrate import (
 )
 from .reference import render_reference
 from .render import METHODS, Phong, render, slice_depths
+from .sharding import device_mesh, render_sharded
 from .tf import AbstractTF, GaussianMixture, Grid, PiecewiseLinear, Surfaceness, TFTable
 from .volume import Volume
 
@@ -50,6 +51,8 @@ __all__ = [
     "point_value",
     "render",
     "render_reference",
+    "render_sharded",
+    "device_mesh",
     "slice_depths",
     "stack_cameras",
     "GaussianMixture",

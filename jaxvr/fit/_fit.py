@@ -31,6 +31,7 @@ from ..camera import Camera
 from ..integrals import box_mean, integral_table
 from ..preintegrate import DEFAULT_EPS
 from ..render import METHODS, render
+from ..sharding import device_mesh
 from ..tf._base import AbstractTF
 from ..tf.gaussian import GaussianMixture
 from ..tf.grid import Grid
@@ -410,6 +411,7 @@ def fit(
     track_gradients: bool = False,
     validation=None,
     ground_truth_tf=None,
+    devices=None,
 ) -> FitResult:
     """Fit the TF `tf` so that renders of `volume` seen by `cameras` match `targets`.
 
@@ -447,6 +449,12 @@ def fit(
     path is in the result. `callback(step, loss, tf)` runs after every step; returning True
     stops with status `"stopped"`. `track_gradients`: also record the norm of the objective's
     gradient at every iterate (one extra gradient per step).
+
+    **Devices.** `devices`: render every evaluation's views split over several devices
+    (`jaxvr.render_sharded`, `split="auto"`): `None` (default: one device, plain `render`), an
+    int, a list of `jax.Device`, or a 1-D `Mesh` (`jaxvr.device_mesh`); the same fit as on one
+    device up to float summation order. Several hosts: `jax.distributed.initialize()` first,
+    then every process calls `fit` with the same arguments (see `jaxvr.sharding`).
 
     `ground_truth_tf`: a TF to report `tf_error` against. Returns a `FitResult`.
     """
@@ -507,7 +515,8 @@ def fit(
                  slice_distance=slice_distance, eps=float(eps))
     objective = Objective.build(volume, cams, tgt, tf, masks=msk, weights=wts, loss=loss,
                                 background=bg, regularizers=as_regularizers(regularizers),
-                                render_options=ropts, surfaceness=surfaceness, shading=shading)
+                                render_options=ropts, surfaceness=surfaceness, shading=shading,
+                                devices=None if devices is None else device_mesh(devices=devices))
     y, _ = eqx.partition(tf, eqx.is_inexact_array)
 
     # compile (ahead of time, so compile time is apart) and initialise

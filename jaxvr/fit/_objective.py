@@ -27,6 +27,7 @@ from jaxtyping import Array, Float
 
 from ..camera import Camera, stack_cameras
 from ..render import render
+from ..sharding import render_sharded
 from ..tf._base import AbstractTF, TFTable
 from ..volume import Volume
 
@@ -291,12 +292,14 @@ class Objective(eqx.Module):
     # sqrt(C sum W): the solvers see residuals * ls_scale and objectives * ls_scale**2, i.e.
     # weighted sums instead of means (same optimum, curvature of order one)
     ls_scale: float = eqx.field(static=True)
+    # a 1-D jax.sharding.Mesh to split the renders over (jaxvr.sharding), or None: one device
+    devices: object = eqx.field(static=True, default=None)
 
     @staticmethod
     def build(volume, cameras, targets, tf, *, masks, weights, loss, background, regularizers,
-              render_options, surfaceness=None, shading=None) -> "Objective":
+              render_options, surfaceness=None, shading=None, devices=None) -> "Objective":
         """Assemble from checked NumPy targets `(N, H, W, 4)`, masks `(N, H, W)`, weights
-        `(N,)`."""
+        `(N,)`. `devices`: a 1-D mesh (`jaxvr.sharding.device_mesh`) to render over, or None."""
         dt = volume.dtype
         over = loss.endswith("_over")
         tgt = np.asarray(targets, np.float64)
@@ -315,7 +318,7 @@ class Objective(eqx.Module):
             surfaceness=surfaceness, shading=shading, regularizers=tuple(regularizers),
             render_options=tuple(sorted(render_options.items())), loss=loss,
             background=tuple(float(x) for x in background),
-            ls_scale=float(np.sqrt(c * total)),
+            ls_scale=float(np.sqrt(c * total)), devices=devices,
         )
 
     def tf(self, params) -> AbstractTF:
@@ -325,6 +328,10 @@ class Objective(eqx.Module):
     def render(self, params, *, cameras: Camera | None = None) -> Float[Array, "N H W 4"]:
         """Renders `(N, H, W, 4)` of the TF at `params` (training cameras by default)."""
         cams = self.cameras if cameras is None else cameras
+        if self.devices is not None:  # views (or tiles) split over the mesh
+            return render_sharded(self.volume, self.tf(params), cams, devices=self.devices,
+                                  surfaceness=self.surfaceness, shading=self.shading,
+                                  **dict(self.render_options))
         return render(self.volume, self.tf(params), cams, surfaceness=self.surfaceness,
                       shading=self.shading, **dict(self.render_options))
 
