@@ -1,5 +1,6 @@
 """jaxvr.runner: the config schema and its errors, run directories, resuming, the kinds."""
 
+import ctypes.util
 import hashlib
 import importlib.util
 import os
@@ -306,7 +307,11 @@ def test_time_vs_error_tiny(tmp_path):
     d = runner.run(cfg, tmp_path, progress=False)
     t = _metrics_table(d, "marschner_lobb.time_to_error")
     volpack = os.path.exists("/usr/include/volpack.h") and shutil.which("gcc") is not None
-    expected = ["post", "segment kraus", "plain_jax"] + (["volpack"] if volpack else [])
+    vtk = importlib.util.find_spec("vtk") is not None and (
+        ctypes.util.find_library("OSMesa") is not None
+        or os.environ.get("VTK_DEFAULT_OPENGL_WINDOW") == "vtkEGLRenderWindow")
+    expected = ["post", "segment kraus", "plain_jax"] + (["volpack"] if volpack else []) \
+        + (["vtk_fixed_point", "vtk_gpu"] if vtk else [])
     assert [r[0] for r in t["rows"]] == expected
     for r in t["rows"]:
         assert r[2] is not None and r[2] > 0  # everyone reaches RMSE 1 ...
@@ -316,8 +321,7 @@ def test_time_vs_error_tiny(tmp_path):
     assert (d / "plots" / "marschner_lobb.pareto.png").is_file()
     assert len(_metrics_table(d, "all_variants")["rows"]) == 2 * len(expected)
     notes = runner.read_json(d / "metrics.json")["notes"]
-    assert any(n.startswith("peer vtk skipped") for n in notes) or \
-        importlib.util.find_spec("vtk") is not None
+    assert vtk or any(n.startswith("peer vtk_gpu skipped") for n in notes)
 
 
 @pytest.mark.parametrize("methods, formulas, expected", [

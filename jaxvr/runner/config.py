@@ -53,7 +53,8 @@ METHODS = ("post", "segment", "frustum")
 FORMULAS = ("kraus", "engel", "exact")
 LOOKUPS = ("linear", "nearest")
 SCENES = ("default", "marschner_lobb", "two_field", "ct_head")
-PEERS = ("plain_jax", "volpack", "vtk")
+# "vtk" is shorthand for both VTK mappers, vtk_fixed_point and vtk_gpu
+PEERS = ("plain_jax", "volpack", "vtk", "vtk_fixed_point", "vtk_gpu")
 DTYPES = ("float32", "float64")
 
 
@@ -121,7 +122,8 @@ class TimeVsErrorConfig:
                                          doc="TF bins per axis the methods use: divisors of "
                                              "each scene's tf_resolution (box-averaged)")
     reference_subpixels: int = _f(2, ge=1)
-    peers: tuple[str, ...] = _f(("plain_jax", "volpack", "vtk"), choices=PEERS)
+    peers: tuple[str, ...] = _f(("plain_jax", "volpack", "vtk"), choices=PEERS,
+                                doc="vtk = vtk_fixed_point and vtk_gpu")
     error_levels: tuple[float, ...] = _f((0.03, 0.01, 0.003), gt=0.0, nonempty=True)
     repeats: int = _f(3, ge=1)
 

@@ -13,10 +13,13 @@ the table of all variants.
 
 Peers are Python files in the source tree's `experiments/` directory (loaded by path: nothing in
 `jaxvr/` imports them as a package): `plain_marcher.py` (`plain_jax`), `volpack_peer.py`
-(`volpack`, a C harness built with gcc; 1-D TFs), `vtk_peer.py` (`vtk`, not written yet).
-Each has `NAME`, optional `unavailable(ndim) -> reason | None`, and either
+(`volpack`, a C harness built with gcc; 1-D TFs), `vtk_peer.py` (`vtk_fixed_point`, VTK's CPU
+ray caster, 1-D TFs; `vtk_gpu`, VTK's GLSL ray caster on Mesa llvmpipe, 1-D and 2-D TFs; both
+offscreen, optional extra `peers`; `vtk` in a config means both). Each has `NAME`, optional
+`unavailable(ndim) -> reason | None`, and either
 `make_renderer(volume, table, camera, n_slices) -> callable` (timed here) or
-`measure(volume, table, camera, n_slices, repeats) -> (image, timing)` (times itself).
+`measure(volume, table, camera, n_slices, repeats) -> (image, timing)` (times itself). A file
+that holds several peers maps their names to such objects in a dict `PEERS`.
 """
 
 from __future__ import annotations
@@ -35,26 +38,32 @@ from ..scenes import make_scene
 from ._common import errors, figure, timed, valid_combos
 
 PEER_FILES = {"plain_jax": "plain_marcher.py", "volpack": "volpack_peer.py",
-              "vtk": "vtk_peer.py"}
+              "vtk_fixed_point": "vtk_peer.py", "vtk_gpu": "vtk_peer.py"}
+PEER_GROUPS = {"vtk": ("vtk_fixed_point", "vtk_gpu")}  # config shorthands
 EXPERIMENTS_DIR = Path(__file__).resolve().parents[3] / "experiments"
 
 
+def peer_names(names) -> list[str]:
+    """`names` with the shorthands (`vtk`) expanded, each name once, in order."""
+    return list(dict.fromkeys(n for name in names for n in PEER_GROUPS.get(name, (name,))))
+
+
 def load_peer(name: str):
-    """The peer module, or a string saying why it cannot be used."""
+    """The peer (a module, or an object in its file's `PEERS`), or a string saying why it
+    cannot be used."""
     path = EXPERIMENTS_DIR / PEER_FILES[name]
-    if name == "vtk" and importlib.util.find_spec("vtk") is None:
-        return "peer vtk skipped: `import vtk` fails here (optional: pip install vtk)"
-    if name in ("vtk", "volpack") and not path.exists():
-        return f"peer {name} skipped: not implemented in this version ({path.name} missing)"
+    if name.startswith("vtk") and importlib.util.find_spec("vtk") is None:
+        return (f"peer {name} skipped: `import vtk` fails here (optional extra: "
+                "pip install -e '.[peers]'; offscreen it needs libosmesa6 or EGL)")
     if not path.exists():
         return f"peer {name} skipped: {path} not found (run from a source checkout)"
-    spec = importlib.util.spec_from_file_location(f"jaxvr_peer_{name}", path)
+    spec = importlib.util.spec_from_file_location(f"jaxvr_peer_{path.stem}", path)
     mod = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(mod)
     except ImportError as err:
         return f"peer {name} skipped: {err}"
-    return mod
+    return getattr(mod, "PEERS", {}).get(name, mod)
 
 
 def family(r) -> str:
@@ -68,7 +77,7 @@ def family(r) -> str:
 def run(ctx, cfg):
     t = cfg.time_vs_error
     peers = {}
-    for name in t.peers:
+    for name in peer_names(t.peers):
         mod = load_peer(name)
         if isinstance(mod, str):
             ctx.note(mod)
