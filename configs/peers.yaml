@@ -1,6 +1,7 @@
 # The peers side by side on Marschner-Lobb (1-D TF, which all of them can render): jaxvr's
-# post and segment methods, the plain JAX ray marcher, and VolPack's shear-warp renderer
-# (a C harness built with gcc; needs libvolpack1-dev). VTK only if `import vtk` works.
+# post and segment methods, the plain JAX ray marcher, VolPack's shear-warp renderer (a C
+# harness built with gcc; needs libvolpack1-dev) and VTK's two ray casters (vtk =
+# vtk_fixed_point and vtk_gpu; optional extra `peers` plus libosmesa6, else skipped with a note).
 # A few minutes on 2 cores.
 kind: time_vs_error
 name: peers

@@ -1,6 +1,7 @@
 # Run time against error (DESIGN §4, §7): every method x formula x slice count x TF resolution
 # on three scenes, each against the float64 reference, with the plain JAX ray marcher (and
-# VolPack / VTK where available) as peers. The reference is point-sampled (1 ray per pixel
+# VolPack / VTK's two mappers where available) as peers; configs/time_vs_error_full.yaml
+# sweeps 8 ... 1024 slices. The reference is point-sampled (1 ray per pixel
 # centre, like the methods) so the error is the integration error, not aliasing. The methods'
 # TF is the reference TF (128 bins per axis) or its box mean over 4 x 4 bins (32).
 # About 20 minutes on 2 cores.
