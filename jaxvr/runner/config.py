@@ -37,6 +37,10 @@ __all__ = [
     "ConfigError",
     "FitConfig",
     "GradcheckConfig",
+    "PaperCTSceneConfig",
+    "PaperFig5Config",
+    "PaperFig6Config",
+    "PaperTable1Config",
     "RenderConfig",
     "SceneConfig",
     "StabilityConfig",
@@ -181,7 +185,126 @@ class FitConfig:
     checkpoint_every: int = _f(5, ge=1)
 
 
-KINDS = ("render", "time_vs_error", "stability", "gradcheck", "fit")
+# --- kinds paper_fig5, paper_fig6, paper_table1 (the paper's §5; jaxvr.runner.kinds.paper)
+
+PAPER_VOLUMES = ("ear", "head")
+
+
+@dataclass(frozen=True)
+class PaperCTSceneConfig:
+    """The Fig. 5 scene: isolines of constant gradient magnitude on the CT's skin isosurface
+    (a 2-D TF over HU x |grad HU|); used by `paper_fig5` and `paper_table1`."""
+
+    smoothing_mm: float = _f(2.0, ge=0.0, doc="Gaussian smoothing of the CT (std. dev., mm)")
+    ear_start: tuple[int, ...] = _f((26, 64, 0), ge=0, doc="ear crop: first voxel (x, y, z)")
+    ear_size: tuple[int, ...] = _f((64, 93, 64), ge=2, doc="ear crop: voxels (x, y, z); the "
+                                                          "paper's ear CT is 64 x 64 x 93")
+    ear_view: tuple[float, ...] = _f((1.0, -0.25, -0.1), doc="view direction (x, y, z)")
+    ear_width: float = _f(1.05, gt=0.0, doc="image width / largest box extent")
+    head_downsample: int = _f(2, ge=1, doc="block-mean factor of the whole head")
+    head_view: tuple[float, ...] = _f((1.0, -0.5, -0.2), doc="view direction (x, y, z)")
+    head_width: float = _f(0.85, gt=0.0, doc="image width / largest box extent")
+    iso_hu: float = _f(-400.0, doc="skin isovalue (HU)")
+    band_hu: float = _f(30.0, gt=0.0, doc="width of the opaque value bin (HU)")
+    value_bins: int = _f(9, ge=3, doc="value bins (odd; the middle one is the skin)")
+    gradient_bins: int = _f(16, ge=2, doc="gradient-magnitude bins")
+    gradient_quantiles: tuple[float, ...] = _f((0.01, 0.6), ge=0.0, le=1.0,
+                                               doc="gradient domain: quantiles on the skin")
+    isoline_quantiles: tuple[float, ...] = _f((0.1, 0.25, 0.4), ge=0.0, le=1.0,
+                                              nonempty=True,
+                                              doc="isolines: quantiles of the gradient on "
+                                                  "the skin")
+    skin_tau: float = _f(2.5, ge=0.0, doc="skin extinction (per mm)")
+    line_tau: float = _f(15.0, ge=0.0, doc="isoline extinction (per mm)")
+    skin_color: tuple[float, ...] = _f((0.95, 0.6, 0.55), ge=0.0, le=1.0)
+    line_color: tuple[float, ...] = _f((0.1, 0.25, 1.0), ge=0.0, le=1.0)
+
+
+@dataclass(frozen=True)
+class PaperFig5Config:
+    """Kind `paper_fig5`: the three methods on the isoline scene against the reference."""
+
+    volumes: tuple[str, ...] = _f(PAPER_VOLUMES, choices=PAPER_VOLUMES, nonempty=True)
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    image_size: int = _f(512, ge=4)
+    n_slices: int = _f(300, ge=2, doc="the same for every method")
+    reference_subpixels: int = _f(1, ge=1)
+    reference_step: float = _f(0.5, gt=0.0, doc="reference step, in smallest voxel spacings")
+    line_threshold: float = _f(0.05, gt=0.0, doc="isoline pixel: blue - red above this")
+    tolerance_px: int = _f(1, ge=0, doc="closedness: distance a method's curve may be off")
+    min_curve_pixels: int = _f(20, ge=1, doc="reference curves smaller than this are ignored")
+    scene: PaperCTSceneConfig = _f(PaperCTSceneConfig())
+
+
+@dataclass(frozen=True)
+class PaperFig6Config:
+    """Kind `paper_fig6`: a stripe texture on the skin isosurface at low image sizes."""
+
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    image_sizes: tuple[int, ...] = _f((128, 64), ge=4, nonempty=True)
+    n_slices: int = _f(200, ge=2)
+    smoothing_mm: float = _f(2.0, ge=0.0)
+    downsample: int = _f(2, ge=1)
+    iso_hu: float = _f(-400.0)
+    band_hu: float = _f(30.0, gt=0.0)
+    value_bins: int = _f(9, ge=3)
+    texture_direction: tuple[float, ...] = _f((1.0, 0.3, 0.5), doc="stripes are normal to this")
+    periods: int = _f(14, ge=1, doc="stripe pairs over the box along texture_direction")
+    tau: float = _f(10.0, gt=0.0, doc="extinction of the isosurface (per mm)")
+    color_a: tuple[float, ...] = _f((0.8, 0.2, 0.15), ge=0.0, le=1.0)
+    color_b: tuple[float, ...] = _f((0.95, 0.9, 0.75), ge=0.0, le=1.0)
+    view: tuple[float, ...] = _f((0.5, -1.0, -0.35), doc="view direction (x, y, z)")
+    width_factor: float = _f(1.0, gt=0.0)
+    reference_subpixels: int = _f(4, ge=1)
+    reference_step: float = _f(1.0, gt=0.0, doc="in smallest voxel spacings")
+    hf_cutoff: float = _f(1.5, gt=0.0, doc="HF energy above this x the texture frequency")
+
+
+@dataclass(frozen=True)
+class PaperTable1Config:
+    """Kind `paper_table1`: time per frame of the three methods, interleaved in one run."""
+
+    volume: str = _f("ear", choices=PAPER_VOLUMES)
+    methods: tuple[str, ...] = _f(METHODS, choices=METHODS, nonempty=True)
+    image_size: int = _f(512, ge=4)
+    n_slices: int = _f(300, ge=2)
+    repeats: int = _f(3, ge=1)
+    skip_empty: bool = _f(True, doc="jaxvr.render's empty-space skipping")
+    scene: PaperCTSceneConfig = _f(PaperCTSceneConfig())
+
+
+def _check_paper(cfg) -> None:
+    """Lengths of the paper kinds' vectors."""
+    for section in ("paper_fig5", "paper_fig6", "paper_table1"):
+        sec = getattr(cfg, section, None)
+        if sec is None or getattr(cfg, "kind", None) != section:
+            continue
+        sc = getattr(sec, "scene", None)
+        checks = [] if sc is None else [
+            ("scene.ear_start", sc.ear_start, 3), ("scene.ear_size", sc.ear_size, 3),
+            ("scene.ear_view", sc.ear_view, 3), ("scene.head_view", sc.head_view, 3),
+            ("scene.gradient_quantiles", sc.gradient_quantiles, 2),
+            ("scene.skin_color", sc.skin_color, 3), ("scene.line_color", sc.line_color, 3)]
+        if section == "paper_fig6":
+            checks += [("texture_direction", sec.texture_direction, 3), ("view", sec.view, 3),
+                       ("color_a", sec.color_a, 3), ("color_b", sec.color_b, 3)]
+        for key, val, n in checks:
+            if len(val) != n:
+                raise ConfigError(f"{section}.{key}", f"expected {n} numbers, got {list(val)}")
+        if sc is not None:
+            if sc.value_bins % 2 != 1:
+                raise ConfigError(f"{section}.scene.value_bins",
+                                  f"expected an odd int, got {sc.value_bins}")
+            if not sc.gradient_quantiles[0] < sc.gradient_quantiles[1]:
+                raise ConfigError(f"{section}.scene.gradient_quantiles",
+                                  f"expected lo < hi, got {list(sc.gradient_quantiles)}")
+        if section == "paper_fig6" and sec.value_bins % 2 != 1:
+            raise ConfigError("paper_fig6.value_bins", f"expected an odd int, got "
+                                                       f"{sec.value_bins}")
+
+
+KINDS = ("render", "time_vs_error", "stability", "gradcheck", "fit", "paper_fig5",
+         "paper_fig6", "paper_table1")
 # which sections each kind reads (besides the common keys)
 KIND_SECTIONS = {
     "render": ("scene", "render"),
@@ -189,10 +312,15 @@ KIND_SECTIONS = {
     "stability": ("stability",),
     "gradcheck": ("scene", "gradcheck"),
     "fit": ("scene", "fit"),
+    "paper_fig5": ("paper_fig5",),
+    "paper_fig6": ("paper_fig6",),
+    "paper_table1": ("paper_table1",),
 }
 _SECTION_TYPES = {"scene": SceneConfig, "render": RenderConfig,
                   "time_vs_error": TimeVsErrorConfig, "stability": StabilityConfig,
-                  "gradcheck": GradcheckConfig, "fit": FitConfig}
+                  "gradcheck": GradcheckConfig, "fit": FitConfig,
+                  "paper_fig5": PaperFig5Config, "paper_fig6": PaperFig6Config,
+                  "paper_table1": PaperTable1Config}
 
 
 @dataclass(frozen=True)
@@ -208,6 +336,9 @@ class Config:
     stability: StabilityConfig | None = None
     gradcheck: GradcheckConfig | None = None
     fit: FitConfig | None = None
+    paper_fig5: PaperFig5Config | None = None
+    paper_fig6: PaperFig6Config | None = None
+    paper_table1: PaperTable1Config | None = None
 
     @property
     def run_name(self) -> str:
@@ -343,6 +474,7 @@ def parse_config(data: Any) -> Config:
 
 def _check_cross(cfg: Config) -> None:
     """Checks that involve more than one key."""
+    _check_paper(cfg)
     if cfg.kind == "stability":
         s = cfg.stability
         if s.decade_hi <= s.decade_lo:

@@ -30,3 +30,14 @@ def _fit(ctx, cfg):
 
 KIND_FUNCTIONS = {"render": _render, "time_vs_error": _time_vs_error, "stability": _stability,
                   "gradcheck": _gradcheck, "fit": _fit}
+
+
+def _paper(name):
+    def run(ctx, cfg):
+        from . import paper
+        return getattr(paper, name)(ctx, cfg)
+    return run
+
+
+KIND_FUNCTIONS.update({"paper_fig5": _paper("run_fig5"), "paper_fig6": _paper("run_fig6"),
+                       "paper_table1": _paper("run_table1")})

@@ -1,0 +1,526 @@
+"""Kinds `paper_fig5`, `paper_fig6`, `paper_table1`: the paper's §5 (Kraus 2008) reproduced.
+
+- `paper_fig5` (Fig. 5): isolines of constant gradient magnitude (blue) on a semi-transparent
+  skin isosurface (light red) of the CT head, through a 2-D TF over (HU, |grad HU|); the ear
+  (a 64 x 64 x 93 crop) and the whole head; `post`, `segment`, `frustum` with one slice count
+  at one image size, against `render_reference`. Measured per method: coverage of the
+  reference's isoline pixels, whether each reference isoline is drawn unbroken (connected
+  components along the reference's curves, holes of closed loops kept), RMSE.
+- `paper_fig6` (Fig. 6): a 1-D stripe "texture" on the skin isosurface through a 2-D TF over
+  (HU, texture coordinate) (`jaxvr.datasets.textured_isosurface`); the three methods at low
+  image sizes against an area-averaged reference: RMSE and the spectral energy above the
+  texture's frequency (aliasing).
+- `paper_table1` (Table 1): 300 slices at 512^2, time per frame of the three methods, measured
+  interleaved in one process, and their ratios to `post`, beside the paper's GPU figures.
+
+The measures (`line_strength`, `isoline_coverage`, `isoline_closedness`,
+`high_frequency_energy`, `texture_frequency`) are plain NumPy functions on images, tested
+against hand-built images in tests/test_paper.py.
+
+Scene notes. The CT (HU) is smoothed with a Gaussian (`smoothing_mm`) before the gradient
+magnitude is taken, so the isolines are curves and not noise. The TF's value axis is a narrow
+window of `value_bins` bins of `band_hu` HU each around the isovalue, only the middle bin
+opaque; values outside the window are clamped by every renderer (the TF's edge bins are clear),
+which bounds the bin boundaries the exact reference has to cut at (its cost). For the same
+reason the gradient-magnitude field is clipped to the TF's gradient domain (a quantile range of
+the gradient on the isosurface); every method and the reference see the same clipped field.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxvr
+
+from ..rundir import Table
+from ._common import display, errors, figure
+
+PAPER_TABLE1 = {"post": 0.019, "segment": 0.066, "frustum": 0.092}  # s per frame, Quadro FX 5600
+METHOD_NAMES = {"post": "post (1 sample)", "segment": "segment (front and back)",
+                "frustum": "frustum (8 samples)"}
+
+# --------------------------------------------------------------------------------------------
+# volumes
+
+
+def smoothed_ct(*, smoothing_mm: float, downsample: int = 1) -> jaxvr.Volume:
+    """The CT head in HU (`jaxvr.datasets.ct_head`), Gaussian-smoothed with standard deviation
+    `smoothing_mm` (world mm, per axis divided by that axis's spacing; 0: none) at full
+    resolution, then block-mean `downsample`d. One field `"ct"`, `(nz, ny, nx)` =
+    `(108, 256, 256) // downsample`, float32."""
+    from scipy import ndimage
+
+    ct = jaxvr.datasets.ct_head()
+    f = np.asarray(ct.fields[0], np.float64)
+    if smoothing_mm > 0:
+        sx, sy, sz = ct.spacing
+        f = ndimage.gaussian_filter(f, sigma=(smoothing_mm / sz, smoothing_mm / sy,
+                                              smoothing_mm / sx), mode="nearest")
+    vol = jaxvr.Volume(f.astype(np.float32), spacing=ct.spacing, origin=ct.origin, names=("ct",))
+    return vol.downsampled(int(downsample))
+
+
+def crop(volume: jaxvr.Volume, start, size) -> jaxvr.Volume:
+    """The sub-grid of `volume` with `size` `(nx, ny, nz)` voxels from voxel `start`
+    `(x0, y0, z0)`: fields `(F, nz, ny, nx)`, same spacing, origin moved to the first kept
+    voxel (so the crop sits where it was in world space)."""
+    (x0, y0, z0), (nx, ny, nz) = (tuple(int(v) for v in start), tuple(int(v) for v in size))
+    gz, gy, gx = volume.shape
+    if min(x0, y0, z0) < 0 or x0 + nx > gx or y0 + ny > gy or z0 + nz > gz or min(nx, ny, nz) < 2:
+        raise ValueError(f"crop start {start} size {size} (x, y, z) does not fit the grid "
+                         f"{(gx, gy, gz)} (x, y, z)")
+    f = volume.fields[:, z0:z0 + nz, y0:y0 + ny, x0:x0 + nx]
+    (ox, oy, oz), (sx, sy, sz) = volume.origin, volume.spacing
+    return jaxvr.Volume(f, spacing=volume.spacing, origin=(ox + x0 * sx, oy + y0 * sy,
+                                                            oz + z0 * sz), names=volume.names)
+
+
+def value_window(iso_hu: float, band_hu: float, value_bins: int) -> tuple[float, float]:
+    """The TF's value domain `(lo, hi)`: `value_bins` (odd) bins of `band_hu`, the middle one
+    `[iso - band/2, iso + band/2]`."""
+    half = 0.5 * band_hu * value_bins
+    return (iso_hu - half, iso_hu + half)
+
+
+def with_clipped_gradient(volume: jaxvr.Volume, *, iso_hu: float, quantiles) -> tuple[
+        jaxvr.Volume, tuple[float, float], np.ndarray]:
+    """`volume` (field 0 in HU) with its gradient magnitude (HU per mm) appended as field 1,
+    clipped to `(g_lo, g_hi)`, the `quantiles` `(q_lo, q_hi)` of the gradient magnitude on the
+    voxels within 50 HU of `iso_hu`. Returns the volume `(2, nz, ny, nx)`, `(g_lo, g_hi)` and
+    those voxels' gradient magnitudes `(n,)` (for placing isolines)."""
+    g = np.asarray(volume.gradient_magnitude(field=0), np.float64)
+    near = np.abs(np.asarray(volume.fields[0], np.float64) - iso_hu) < 50.0
+    if near.sum() < 10:
+        raise ValueError(f"fewer than 10 voxels within 50 HU of the isovalue {iso_hu} HU")
+    on_iso = g[near]
+    g_lo, g_hi = (float(v) for v in np.quantile(on_iso, quantiles))
+    clipped = np.clip(g, g_lo, g_hi).astype(np.float32)
+    return volume.with_field(clipped, name="gradient_magnitude"), (g_lo, g_hi), on_iso
+
+
+def isoline_tf(*, value_domain, value_bins: int, gradient_domain, gradient_bins: int,
+               line_gradients, skin_tau: float, line_tau: float, skin_color, line_color,
+               dtype=jnp.float32) -> jaxvr.Grid:
+    """Fig. 5's 2-D TF, a `Grid` `(value_bins, gradient_bins)`: the middle value bin is the
+    skin (extinction `skin_tau`, `skin_color`), and in it the gradient bins holding each of
+    `line_gradients` `(L,)` are isolines (`line_tau`, `line_color`); everything else is clear."""
+    tau = np.zeros((value_bins, gradient_bins))
+    col = np.zeros((value_bins, gradient_bins, 3))
+    m = value_bins // 2
+    tau[m, :] = skin_tau
+    col[m, :] = skin_color
+    g_lo, g_hi = gradient_domain
+    for g in line_gradients:
+        j = int(np.clip(np.floor((g - g_lo) / (g_hi - g_lo) * gradient_bins), 0,
+                        gradient_bins - 1))
+        tau[m, j] = line_tau
+        col[m, j] = line_color
+    return jaxvr.Grid.from_table(jnp.asarray(tau, dtype), jnp.asarray(col, dtype),
+                                 domain=[tuple(value_domain), tuple(gradient_domain)],
+                                 parameterization="bounded")
+
+
+def stripe_tf(*, value_domain, value_bins: int, periods: int, tau: float, colors,
+              dtype=jnp.float32) -> jaxvr.Grid:
+    """Fig. 6's 2-D TF, a `Grid` `(value_bins, 2 periods)` over (HU, texture coordinate in
+    [0, 1]): the middle value bin is the isosurface, with extinction `tau` everywhere on it and
+    colour alternating between `colors[0]` and `colors[1]` bin by bin along the texture axis
+    (`periods` stripe pairs, a square wave); everything else is clear."""
+    r = 2 * int(periods)
+    t = np.zeros((value_bins, r))
+    col = np.zeros((value_bins, r, 3))
+    m = value_bins // 2
+    t[m, :] = tau
+    col[m, 0::2] = colors[0]
+    col[m, 1::2] = colors[1]
+    return jaxvr.Grid.from_table(jnp.asarray(t, dtype), jnp.asarray(col, dtype),
+                                 domain=[tuple(value_domain), (0.0, 1.0)],
+                                 parameterization="bounded")
+
+
+def side_camera(volume: jaxvr.Volume, direction, *, image_size: int, width_factor: float):
+    """An orthographic camera looking at the volume's centre along `direction` `(3,)` (from
+    outside the box, up = +z), its image `width_factor` times the box's largest extent wide."""
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    c = np.asarray(volume.center)
+    return jaxvr.look_at(c - 2.0 * volume.diagonal * d, c, up=(0, 0, 1),
+                         image_size=(image_size, image_size),
+                         width=width_factor * max(volume.extent))
+
+
+# --------------------------------------------------------------------------------------------
+# measures
+
+
+def line_strength(img) -> np.ndarray:
+    """How much blue isoline a premultiplied linear RGBA image `(H, W, 4)` shows per pixel:
+    blue minus red, `(H, W)` (the skin is reddish, B - R < 0; the isolines are blue)."""
+    a = np.nan_to_num(np.asarray(img, np.float64))
+    return a[..., 2] - a[..., 0]
+
+
+def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    if radius <= 0:
+        return mask
+    from scipy import ndimage
+
+    return ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=radius)
+
+
+def isoline_coverage(mask, ref_mask, *, tolerance: int = 0) -> float:
+    """Fraction of the reference's curve pixels `ref_mask` `(H, W)` bool that `mask` `(H, W)`
+    shows, counting a reference pixel as shown when a `mask` pixel lies within `tolerance`
+    pixels (chessboard distance). NaN when the reference has no curve pixel."""
+    ref_mask = np.asarray(ref_mask, bool)
+    n = int(ref_mask.sum())
+    if n == 0:
+        return float("nan")
+    shown = ref_mask & _dilate(np.asarray(mask, bool), tolerance)
+    return float(shown.sum() / n)
+
+
+def _holes(component: np.ndarray) -> int:
+    """Holes of a binary image (8-connected foreground): components minus Euler number."""
+    from skimage.measure import euler_number, label
+
+    n = int(label(component, connectivity=2).max())
+    return n - int(euler_number(component, connectivity=2))
+
+
+def isoline_closedness(mask, ref_mask, *, tolerance: int = 1, min_size: int = 10) -> dict:
+    """Are the reference's curves drawn unbroken? `mask`, `ref_mask`: `(H, W)` bool.
+
+    Each 8-connected component `C` of `ref_mask` with at least `min_size` pixels is one
+    reference curve; the method shows the part `S = C & dilate(mask, tolerance)`. `C` is
+    *unbroken* when `S` is one connected piece with as many holes as `C` (a closed loop stays
+    closed, an open curve has no gap). Returns `curves` (reference curves), `loops` (those with
+    a hole), `pieces` (connected pieces of `S` summed over curves; `curves` when nothing is
+    broken), `unbroken`, `loops_closed` (loops whose `S` keeps all their holes), and the
+    fractions `unbroken_fraction`, `loops_closed_fraction` (NaN without curves / loops).
+    """
+    from skimage.measure import label
+
+    ref_mask = np.asarray(ref_mask, bool)
+    near = _dilate(np.asarray(mask, bool), tolerance)
+    lab = label(ref_mask, connectivity=2)
+    curves = loops = pieces = unbroken = loops_closed = 0
+    for k in range(1, int(lab.max()) + 1):
+        comp = lab == k
+        if comp.sum() < min_size:
+            continue
+        curves += 1
+        shown = comp & near
+        n_pieces = int(label(shown, connectivity=2).max())
+        pieces += n_pieces
+        h_ref = _holes(comp)
+        h_shown = _holes(shown) if n_pieces else 0
+        if h_ref > 0:
+            loops += 1
+            loops_closed += int(h_shown >= h_ref)
+        unbroken += int(n_pieces == 1 and h_shown == h_ref)
+    return {"curves": curves, "loops": loops, "pieces": pieces, "unbroken": unbroken,
+            "loops_closed": loops_closed,
+            "unbroken_fraction": unbroken / curves if curves else float("nan"),
+            "loops_closed_fraction": loops_closed / loops if loops else float("nan")}
+
+
+def luminance(img) -> np.ndarray:
+    """Linear luminance `(H, W)` of a premultiplied linear RGBA image `(H, W, 4)` over black
+    (Rec. 709 weights)."""
+    a = np.nan_to_num(np.asarray(img, np.float64))
+    return 0.2126 * a[..., 0] + 0.7152 * a[..., 1] + 0.0722 * a[..., 2]
+
+
+def high_frequency_energy(image, cutoff: float) -> float:
+    """Mean square of the part of a `(H, W)` image above `cutoff` cycles per pixel (radial
+    frequency `sqrt(fx^2 + fy^2)` of the 2-D DFT, strictly above): by Parseval
+    `sum_{|f| > cutoff} |F|^2 / (H W)^2`. The DFT is periodic, so the image should fade to a
+    constant at its border (a rendered object on an empty background does)."""
+    x = np.asarray(image, np.float64)
+    if x.ndim != 2:
+        raise ValueError(f"image must be (H, W), got shape {x.shape}")
+    h, w = x.shape
+    spec = np.fft.fft2(x - x.mean())
+    f = np.hypot(np.fft.fftfreq(h)[:, None], np.fft.fftfreq(w)[None, :])
+    return float(np.sum(np.abs(spec[f > cutoff]) ** 2) / (h * w) ** 2)
+
+
+def texture_frequency(camera: jaxvr.Camera, volume: jaxvr.Volume, direction,
+                      periods: int) -> float:
+    """The stripes' fundamental frequency in cycles per pixel where the isosurface faces the
+    camera and the stripe direction lies in the image plane: pixel size over the stripe period
+    (the extent of the volume's box along `direction` `(3,)` over `periods`)."""
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    lo, hi = (np.asarray(b, np.float64) for b in volume.bounds)
+    corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                        for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    extent = float(np.ptp(corners @ d))
+    return float(camera.pixel_size) / (extent / periods)
+
+
+# --------------------------------------------------------------------------------------------
+# shared pieces
+
+
+def _render(volume, tf, camera, method, n_slices):
+    img = jaxvr.render(volume, tf, camera, method=method, n_slices=n_slices)
+    return jax.block_until_ready(img)
+
+
+def _reference_unit(name, volume, tf, camera, subpixels, step):
+    def unit():
+        t0 = time.perf_counter()
+        ref = jaxvr.render_reference(volume, tf, camera, subpixels=subpixels, step=step)
+        return {"seconds": time.perf_counter() - t0, "subpixels": subpixels, "step": step,
+                "_arrays": {name: ref}, "_images": {name: ref}}
+    return unit
+
+
+def _panel_figure(rows, *, titles, row_labels, panel_inches=2.0, nearest=False):
+    """A grid figure: `rows` of images (each a list of premultiplied RGBA `(H, W, 4)`)."""
+    n_rows, n_cols = len(rows), max(len(r) for r in rows)
+    fig = figure(figsize=(panel_inches * n_cols, panel_inches * n_rows + 0.3))
+    axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    for i, row in enumerate(rows):
+        for j, img in enumerate(row):
+            ax = axes[i, j]
+            ax.imshow(display(img), interpolation="nearest" if nearest else "antialiased")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(titles[i][j], fontsize=7)
+            if j == 0:
+                ax.set_ylabel(row_labels[i], fontsize=7)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 5
+
+
+def skin_scene(sc, which: str, image_size: int):
+    """Volume `(2, nz, ny, nx)` (HU, clipped gradient magnitude), TF and camera of the Fig. 5
+    scene `sc` (a `PaperCTSceneConfig`): `which` is `"ear"` (the crop) or `"head"` (the whole
+    head, downsampled); the camera is `image_size`² pixels. Also returns a dict describing it."""
+    if which == "ear":
+        vol = crop(smoothed_ct(smoothing_mm=sc.smoothing_mm), sc.ear_start, sc.ear_size)
+        direction, width = sc.ear_view, sc.ear_width
+    else:
+        vol = smoothed_ct(smoothing_mm=sc.smoothing_mm, downsample=sc.head_downsample)
+        direction, width = sc.head_view, sc.head_width
+    vol, gdom, on_iso = with_clipped_gradient(vol, iso_hu=sc.iso_hu,
+                                              quantiles=sc.gradient_quantiles)
+    lines = [float(np.quantile(on_iso, q)) for q in sc.isoline_quantiles]
+    tf = isoline_tf(value_domain=value_window(sc.iso_hu, sc.band_hu, sc.value_bins),
+                    value_bins=sc.value_bins, gradient_domain=gdom,
+                    gradient_bins=sc.gradient_bins, line_gradients=lines, skin_tau=sc.skin_tau,
+                    line_tau=sc.line_tau, skin_color=sc.skin_color, line_color=sc.line_color)
+    cam = side_camera(vol, direction, image_size=image_size, width_factor=width)
+    info = {"shape_xyz": list(vol.shape[::-1]), "spacing": list(vol.spacing),
+            "gradient_domain": list(gdom), "isoline_gradients": lines}
+    return vol, tf, cam, info
+
+
+def run_fig5(ctx, cfg):
+    p = cfg.paper_fig5
+    rows, panels, panel_titles, labels = [], [], [], []
+    for which in p.volumes:
+        vol, tf, cam, info = skin_scene(p.scene, which, p.image_size)
+        step = p.reference_step * min(vol.spacing)
+        ref_info = ctx.unit(f"{which}.reference", _reference_unit(
+            f"{which}.reference", vol, tf, cam, p.reference_subpixels, step))
+        ref = ctx.load_array(f"{which}.reference")
+        ref_mask = line_strength(ref) > p.line_threshold
+
+        def make(m, which=which, vol=vol, tf=tf, cam=cam, ref=ref, ref_mask=ref_mask):
+            uid = f"{which}.{m}"
+
+            def unit():
+                t0 = time.perf_counter()
+                img = np.asarray(_render(vol, tf, cam, m, p.n_slices))
+                secs = time.perf_counter() - t0
+                mask = line_strength(img) > p.line_threshold
+                closed = isoline_closedness(mask, ref_mask, tolerance=p.tolerance_px,
+                                            min_size=p.min_curve_pixels)
+                return {"volume": which, "method": m, "n_slices": p.n_slices,
+                        "seconds_incl_compile": secs,
+                        "coverage": isoline_coverage(mask, ref_mask, tolerance=0),
+                        "coverage_tol": isoline_coverage(mask, ref_mask,
+                                                         tolerance=p.tolerance_px),
+                        "curve_pixels_ref": int(ref_mask.sum()),
+                        "curve_pixels": int(mask.sum()), **closed, **errors(img, ref),
+                        "_images": {uid: img}}
+            return uid, unit
+
+        res = ctx.map_units([make(m) for m in p.methods], desc=f"fig5 {which}")
+        for r in res:
+            rows.append([which, r["method"], r["n_slices"], r["coverage"], r["coverage_tol"],
+                         r["curves"], r["pieces"], r["unbroken_fraction"], r["loops"],
+                         r["loops_closed"], r["rmse"]])
+        ctx.note(f"{which}: grid {info['shape_xyz']} (x, y, z) voxels, spacing "
+                 f"{[round(s, 3) for s in info['spacing']]} mm; gradient domain "
+                 f"{[round(g, 1) for g in info['gradient_domain']]} HU/mm; isolines at "
+                 f"{[round(g, 1) for g in info['isoline_gradients']]} HU/mm; reference "
+                 f"{ref_info['seconds']:.0f} s ({p.reference_subpixels}^2 rays per pixel, step "
+                 f"{p.reference_step} voxel).")
+        imgs = [ref] + [jaxvr.io.read_exr(ctx.dir / "images" / f"{which}.{r['method']}.exr")
+                        for r in res]
+        panels.append(imgs)
+        panel_titles.append(["reference"] + [
+            f"{r['method']}: cover {r['coverage']:.2f}, unbroken {r['unbroken']}/{r['curves']}"
+            for r in res])
+        labels.append(f"{which} ({p.image_size}², {p.n_slices} slices)")
+        ctx.add_images(f"{which}: reference, then each method (click for EXR)",
+                       [(f"{which}.reference", "float64 reference")]
+                       + [(f"{which}.{r['method']}", f"{r['method']}: coverage "
+                           f"{r['coverage']:.3f}, RMSE {r['rmse']:.3g}") for r in res])
+    ctx.add_table(Table(
+        "fig5", f"Fig. 5: isolines of constant gradient magnitude on the skin isosurface, "
+        f"{p.image_size}², {p.n_slices} slices for every method",
+        ["volume", "method", "slices", "coverage", f"coverage ±{p.tolerance_px}px",
+         "ref. curves", "pieces", "unbroken", "ref. loops", "loops closed", "RMSE"], rows,
+        fmt={"coverage": ".3f", f"coverage ±{p.tolerance_px}px": ".3f", "unbroken": ".2f",
+             "RMSE": ".4f"},
+        note=f"Curve pixels: blue minus red > {p.line_threshold} (premultiplied linear). "
+             "coverage: fraction of the reference's curve pixels the method shows; pieces: "
+             f"connected pieces the method shows along the reference's curves of >= "
+             f"{p.min_curve_pixels} px (equal to the curve count when nothing is broken); "
+             "unbroken: fraction of curves shown as one piece with their holes; loops closed: "
+             "closed reference loops that stay closed. RMSE over RGBA."), headline=True)
+    fig = _panel_figure(panels, titles=panel_titles, row_labels=labels, panel_inches=2.4)
+    ctx.save_plot("side_by_side", fig, title="Fig. 5 side by side",
+                  caption="reference, post, segment, frustum")
+    best = max((r for r in rows), key=lambda r: r[3])
+    return {"title": f"{cfg.run_name}: paper Fig. 5 (isolines on an isosurface)",
+            "summary": {"best coverage": f"{best[0]} {best[1]} {best[3]:.3f}"}}
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 6
+
+
+def fig6_scene(p, image_size: int):
+    """Volume `(2, nz, ny, nx)` (HU, texture coordinate), TF and camera of Fig. 6."""
+    vol = smoothed_ct(smoothing_mm=p.smoothing_mm, downsample=p.downsample)
+    vol = jaxvr.datasets.textured_isosurface(vol, direction=p.texture_direction)
+    tf = stripe_tf(value_domain=value_window(p.iso_hu, p.band_hu, p.value_bins),
+                   value_bins=p.value_bins, periods=p.periods, tau=p.tau, colors=(p.color_a, p.color_b))
+    cam = side_camera(vol, p.view, image_size=image_size, width_factor=p.width_factor)
+    return vol, tf, cam
+
+
+def run_fig6(ctx, cfg):
+    p = cfg.paper_fig6
+    rows, panels, titles, labels = [], [], [], []
+    for size in p.image_sizes:
+        vol, tf, cam = fig6_scene(p, size)
+        f_tex = texture_frequency(cam, vol, p.texture_direction, p.periods)
+        cutoff = p.hf_cutoff * f_tex
+        step = p.reference_step * min(vol.spacing)
+        ref_info = ctx.unit(f"s{size}.reference", _reference_unit(
+            f"s{size}.reference", vol, tf, cam, p.reference_subpixels, step))
+        ref = ctx.load_array(f"s{size}.reference")
+        e_ref = high_frequency_energy(luminance(ref), cutoff)
+
+        def make(m, size=size, vol=vol, tf=tf, cam=cam, ref=ref, cutoff=cutoff):
+            uid = f"s{size}.{m}"
+
+            def unit():
+                img = np.asarray(_render(vol, tf, cam, m, p.n_slices))
+                y = luminance(img)
+                return {"image_size": size, "method": m, "n_slices": p.n_slices,
+                        **errors(img, ref),
+                        "hf_energy": high_frequency_energy(y, cutoff),
+                        "hf_energy_error": high_frequency_energy(y - luminance(ref), cutoff),
+                        "_images": {uid: img}}
+            return uid, unit
+
+        res = ctx.map_units([make(m) for m in p.methods], desc=f"fig6 {size}")
+        for r in res:
+            rows.append([size, r["method"], r["n_slices"], r["rmse"], r["hf_energy"], e_ref,
+                         r["hf_energy"] / e_ref if e_ref > 0 else float("nan"),
+                         r["hf_energy_error"]])
+        ctx.note(f"{size}²: texture frequency {f_tex:.3f} cycles/pixel, cut-off "
+                 f"{cutoff:.3f}; reference {ref_info['seconds']:.0f} s "
+                 f"({p.reference_subpixels}^2 rays per pixel, step {p.reference_step} voxel).")
+        panels.append([ref] + [jaxvr.io.read_exr(ctx.dir / "images" / f"s{size}.{r['method']}"
+                                                 ".exr") for r in res])
+        titles.append(["reference"] + [f"{r['method']}: RMSE {r['rmse']:.3f}" for r in res])
+        labels.append(f"{size}²")
+        ctx.add_images(f"{size}²: reference, then each method",
+                       [(f"s{size}.reference", "reference")]
+                       + [(f"s{size}.{r['method']}", f"{r['method']}: RMSE {r['rmse']:.3g}")
+                          for r in res])
+    ctx.add_table(Table(
+        "fig6", f"Fig. 6: textured skin isosurface ({p.periods} stripe pairs), "
+        f"{p.n_slices} slices",
+        ["image", "method", "slices", "RMSE", "HF energy", "HF energy (ref.)", "HF / ref.",
+         "HF energy of error"], rows,
+        fmt={"RMSE": ".4f", "HF energy": ".2e", "HF energy (ref.)": ".2e", "HF / ref.": ".2f",
+             "HF energy of error": ".2e"},
+        note=f"HF energy: mean square of the luminance above {p.hf_cutoff} x the texture's "
+             "frequency (2-D DFT); of error: the same of (method - reference). Reference: "
+             f"{p.reference_subpixels}² rays per pixel (area-averaged)."), headline=True)
+    fig = _panel_figure(panels, titles=titles, row_labels=labels, panel_inches=2.0,
+                        nearest=True)
+    ctx.save_plot("side_by_side", fig, title="Fig. 6 side by side",
+                  caption="reference, post, segment, frustum (nearest-neighbour enlarged)")
+    return {"title": f"{cfg.run_name}: paper Fig. 6 (textured isosurface)",
+            "summary": {"rows": len(rows)}}
+
+
+# --------------------------------------------------------------------------------------------
+# Table 1
+
+
+def run_table1(ctx, cfg):
+    p = cfg.paper_table1
+
+    def unit():
+        vol, tf, cam, info = skin_scene(p.scene, p.volume, p.image_size)
+        table = jaxvr.integral_table(tf)
+        fns = {m: jax.jit(lambda v, t, m=m: jaxvr.render(
+            v, t, cam, method=m, n_slices=p.n_slices, skip_empty=p.skip_empty))
+            for m in p.methods}
+        first, runs = {}, {m: [] for m in p.methods}
+        for m in p.methods:  # compile + first run, apart
+            t0 = time.perf_counter()
+            jax.block_until_ready(fns[m](vol, table))
+            first[m] = time.perf_counter() - t0
+        for _ in range(p.repeats):  # interleaved, so load changes hit every method alike
+            for m in p.methods:
+                t0 = time.perf_counter()
+                jax.block_until_ready(fns[m](vol, table))
+                runs[m].append(time.perf_counter() - t0)
+        med = {m: statistics.median(runs[m]) for m in p.methods}
+        return {"first_call_s": first, "runs_s": runs, "median_s": med,
+                "compile_s": {m: max(first[m] - med[m], 0.0) for m in p.methods},
+                "shape_xyz": list(vol.shape[::-1])}
+
+    r = ctx.unit("timings", unit)
+    base = r["median_s"].get("post")
+    rows = []
+    for m in p.methods:
+        t = r["median_s"][m]
+        rows.append([METHOD_NAMES[m], t, 1.0 / t, min(r["runs_s"][m]), r["compile_s"][m],
+                     t / base if base else float("nan"), PAPER_TABLE1[m],
+                     PAPER_TABLE1[m] / PAPER_TABLE1["post"]])
+    ctx.add_table(Table(
+        "table1", f"Table 1: {p.n_slices} slices at {p.image_size}², {p.volume} "
+        f"({'x'.join(map(str, r['shape_xyz']))} voxels), 2-D TF",
+        ["method", "time per frame (s)", "fps", "fastest (s)", "compile (s)", "ratio to post",
+         "paper (s)", "paper ratio"], rows,
+        fmt={"time per frame (s)": ".3f", "fps": ".2f", "fastest (s)": ".3f",
+             "compile (s)": ".1f", "ratio to post": ".2f", "paper (s)": ".3f",
+             "paper ratio": ".1f"},
+        note=f"Median of {p.repeats} calls per method after a first (compiling) call, the "
+             "methods interleaved call by call in one process; compile = first call minus "
+             "median. Paper: Quadro FX 5600 GPU (Kraus 2008, Table 1)."), headline=True)
+    return {"title": f"{cfg.run_name}: paper Table 1 (cost of the three methods)",
+            "summary": {f"{m} s": r["median_s"][m] for m in p.methods}}
