@@ -168,8 +168,28 @@ def report(results, args, load_before, load_after, wall):
         "",
         "Views split: each device renders whole views (the view count is padded to a multiple "
         "of the device count). Tiles split: the view's image is cut into k tiles rendered by "
-        "sub-cameras (see `jaxvr/sharding.py`). Several hosts: `jax.distributed.initialize()` "
-        "in every process, then the same call (module notes of `jaxvr.sharding`).",
+        "sub-cameras (see `jaxvr/sharding.py`).",
+        "",
+        "## Several GPUs or hosts",
+        "",
+        "The same calls run on any 1-D mesh of `jax.devices()`. On several hosts, start one "
+        "process per host (or per GPU) with the same program:",
+        "",
+        "```python",
+        "import jax",
+        "jax.distributed.initialize()  # or (coordinator_address='host0:1234',",
+        "                              #     num_processes=P, process_id=i)",
+        "import jaxvr",
+        "from jax.experimental import multihost_utils",
+        "",
+        "images = jaxvr.render_sharded(volume, tf, cameras)    # every process, same arguments",
+        "images = multihost_utils.process_allgather(images, tiled=True)  # (N, H, W, 4) on each",
+        "result = jaxvr.fit(volume, cameras, targets, tf, devices=jaxvr.device_mesh())",
+        "```",
+        "",
+        "`jax.distributed.initialize` must come before any other JAX call; on SLURM and cloud "
+        "TPU it needs no arguments. Every process passes the same (host-local) volume, TF and "
+        "cameras; `jit` treats them as replicated.",
         "",
     ]
     return "\n".join(lines)

@@ -49,13 +49,14 @@ result is a global `jax.Array` sharded over the mesh: read it on every host with
 """
 
 import dataclasses
+import inspect
 import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import AxisType, Mesh, PartitionSpec
+from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 from .camera import Camera
 from .render import render, slice_depths
@@ -63,20 +64,25 @@ from .volume import Volume
 
 AXIS = "devices"
 SPLITS = ("auto", "views", "tiles")
+# render's own defaults, read from its signature so that the tiles split follows them
+_RENDER_DEFAULTS = {k: p.default for k, p in inspect.signature(render).parameters.items()
+                    if p.default is not inspect.Parameter.empty}
 
 
 def device_mesh(*, devices=None) -> Mesh:
     """A 1-D `jax.sharding.Mesh` with axis `"devices"` of shape `(D,)`.
 
     `devices`: `None` (all of `jax.devices()`, every process's under `jax.distributed`), an
-    int `D` (the first `D` of them), a sequence of `jax.Device`, or a 1-D `Mesh` (returned as
-    it is). The axis type is `Auto`, so arrays outside `shard_map` follow the usual sharding
+    int `D` (the first `D` of them), a sequence of `jax.Device`, or a 1-D `Mesh` (its devices,
+    in its order). The axis type is `Auto`, so arrays outside `shard_map` follow the usual sharding
     propagation."""
     if isinstance(devices, Mesh):
         if devices.devices.ndim != 1:
             raise ValueError(f"devices: a 1-D mesh is needed, got mesh shape "
                              f"{dict(devices.shape)}; build one with jaxvr.device_mesh()")
-        return devices
+        if devices.axis_names == (AXIS,) and tuple(devices.axis_types) == (AxisType.Auto,):
+            return devices
+        devices = list(devices.devices)  # the same devices, axis renamed / made Auto
     available = jax.devices()
     if devices is None:
         devs = list(available)
@@ -113,6 +119,7 @@ class _Plan:
     tile_shape: tuple[int, int]  # (th, tw)
     n_items: int  # padded to a multiple of the device count
     skipping: bool  # render one item after another (lax.map) rather than vmap
+    replicate: bool  # gather the images onto every device (eager calls; multi-host np.asarray)
 
 
 def _choose_grid(n_tiles: int, h: int, w: int) -> tuple[int, int]:
@@ -223,6 +230,8 @@ def _render_sharded_impl(replicated, cams, depths, mesh, plan: _Plan):
         out = out.transpose(0, 1, 3, 2, 4, 5).reshape(n, gy * th, gx * tw, 4)[:, :h, :w]
     else:
         out = out[: plan.n_views]
+    if plan.replicate:
+        out = jax.lax.with_sharding_constraint(out, NamedSharding(mesh, PartitionSpec()))
     return out if plan.batched else out[0]
 
 
@@ -251,8 +260,8 @@ def render_sharded(
     Jit- and grad-compatible: call it under `jax.jit`, differentiate through it w.r.t. TF
     parameters and volume values; gradients equal one device's up to float summation order.
     Every other keyword goes to `render` unchanged (`method`, `n_slices`, `depths`, ...).
-    The result is a global `jax.Array` laid out by XLA over the mesh (views split: sharded
-    along the view axis); on several hosts gather it with `multihost_utils.process_allgather`.
+    Called eagerly, the result is a `jax.Array` replicated over the mesh (so `np.asarray`
+    reads it on every host); under `jit`/`grad` XLA lays it out for its consumer.
     """
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
@@ -290,9 +299,13 @@ def render_sharded(
         cameras.image_size, cameras.projection)
     kw = dict(render_kwargs)
     h, w = cams.image_size
+    # called eagerly: replicate the images (readable with np.asarray on every host); under a
+    # trace (jit, grad) XLA lays them out as the consumer needs (a loss reduces per device)
+    replicate = not any(isinstance(x, jax.core.Tracer) for x in
+                        jax.tree_util.tree_leaves((volume, tf, cameras, render_kwargs)))
     if split == "views":
         n_items = -(-n // d) * d
-        plan = _Plan(n, batched, "views", (1, 1), (h, w), n_items, False)
+        plan = _Plan(n, batched, "views", (1, 1), (h, w), n_items, False, replicate)
         return _render_sharded_impl((volume, tf, kw), cams, None, mesh, plan)
 
     # tiles: the slices of the full views, explicit per item
@@ -318,16 +331,17 @@ def render_sharded(
         raise ValueError(f"grid {grid} has more tiles than the {h} x {w} image has pixels "
                          f"along an axis")
     th, tw = -(-h // gy), -(-w // gx)
-    tile = kw.get("tile", 64)
+    tile = kw.get("tile", _RENDER_DEFAULTS["tile"])
     full_ts = max(h, w) if tile is None else min(int(tile), max(h, w))
     if tile is not None and int(tile) < 1:
         raise ValueError(f"tile must be >= 1 or None, got {tile}")
     kw["tile"] = max(1, min(full_ts, th, tw))  # square tiles of the sub-image: no padding
     if cams.projection == "perspective":
         kw["skip_empty"] = False
-    skipping = bool(kw.get("skip_empty", True)) or float(kw.get("early_termination", 0.0)) > 0
+    skipping = bool(kw.get("skip_empty", _RENDER_DEFAULTS["skip_empty"])) or \
+        float(kw.get("early_termination", 0.0)) > 0
     n_items = -(-(n * gy * gx) // d) * d
-    plan = _Plan(n, batched, "tiles", (gy, gx), (th, tw), n_items, skipping)
+    plan = _Plan(n, batched, "tiles", (gy, gx), (th, tw), n_items, skipping, replicate)
     return _render_sharded_impl((volume, tf, kw), cams, view_depths, mesh, plan)
 
 

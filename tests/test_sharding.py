@@ -207,3 +207,64 @@ def test_fit_with_devices_equals_one_device(multi):
 def test_fewer_views_than_devices_is_a_clear_error(multi):
     msg = multi["few_views_error"]
     assert msg is not None and "3 view(s), 4 devices" in msg and "devices=3" in msg
+
+
+# --------------------------------------------------------------------------------------------
+# two processes with two CPU devices each, joined by jax.distributed (gloo collectives)
+
+MULTI_PROCESS = r"""
+import json, sys, warnings
+warnings.simplefilter("error")
+warnings.filterwarnings("ignore", "JAXopt is no longer maintained", DeprecationWarning)
+import jax
+pid, port = int(sys.argv[1]), sys.argv[2]
+jax.config.update("jax_num_cpu_devices", 2)
+jax.distributed.initialize(coordinator_address=f"localhost:{port}", num_processes=2,
+                           process_id=pid)
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_rank_promotion", "raise")
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+import jax.numpy as jnp, numpy as np
+import jaxvr
+from tests.test_sharding import scene
+
+vol, tf = scene()
+cams = jaxvr.orbit(4, radius=3.0, image_size=(6, 6), width=2.4, dtype=jnp.float64)
+kw = dict(method="post", n_slices=6)
+img = jaxvr.render_sharded(vol, tf, cams, **kw)  # over all 4 devices of both processes
+ref = jaxvr.render(vol, tf, cams, **kw)  # this process, one device
+start = jaxvr.Grid.constant((4, 4), domain=tf.domain, tau=1.0, dtype=jnp.float64)
+fits = [jaxvr.fit(vol, cams, np.asarray(ref), start, solver="adam", max_steps=2, progress=False,
+                  devices=d, **kw) for d in (None, jax.devices())]
+out = {"processes": jax.process_count(), "devices": len(jax.devices()),
+       "image": float(np.max(np.abs(np.asarray(img) - np.asarray(ref)))),
+       "fit_loss": [list(map(float, f.history["loss"])) for f in fits]}
+print("RESULT " + json.dumps(out), flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_two_processes_with_jax_distributed():
+    """render_sharded and fit(devices=...) over 2 processes x 2 CPU devices equal one device
+    (about 50 s here: two processes compile everything)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = str(s.getsockname()[1])
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=ROOT)
+    env.pop("XLA_FLAGS", None)
+    procs = [subprocess.Popen([sys.executable, "-c", MULTI_PROCESS, str(i), port], cwd=ROOT,
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    results = []
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=600)
+        assert p.returncode == 0, stderr[-4000:]
+        line = [x for x in stdout.splitlines() if x.startswith("RESULT ")][-1]
+        results.append(json.loads(line[len("RESULT "):]))
+    for r in results:
+        assert r["processes"] == 2 and r["devices"] == 4
+        assert r["image"] <= IMAGE_ATOL
+        one, four = r["fit_loss"]
+        assert_close(four, one, rtol=GRAD_RTOL, what="fit loss, 2 processes x 2 devices vs 1")
