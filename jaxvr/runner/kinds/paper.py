@@ -300,6 +300,25 @@ def _panel_figure(rows, *, titles, row_labels, panel_inches=2.0, nearest=False):
     return fig
 
 
+def save_compact_png(ctx, name: str, fig, *, dpi: int = 80, colors: int = 64) -> None:
+    """Save a matplotlib figure as `plots/<name>.png`, palette-quantised to `colors` colours
+    (a few tens of KB: the copies under docs/img are these)."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    from ..rundir import atomic_write_bytes
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    img = Image.open(io.BytesIO(buf.getvalue())).convert("RGB").quantize(colors=colors)
+    out = io.BytesIO()
+    img.save(out, format="PNG", optimize=True)
+    atomic_write_bytes(ctx.dir / "plots" / f"{name}.png", out.getvalue())
+
+
 # --------------------------------------------------------------------------------------------
 # Fig. 5
 
@@ -338,42 +357,41 @@ def run_fig5(ctx, cfg):
         ref = ctx.load_array(f"{which}.reference")
         ref_mask = line_strength(ref) > p.line_threshold
 
-        def make(m, which=which, vol=vol, tf=tf, cam=cam, ref=ref, ref_mask=ref_mask):
+        def make(m, which=which, vol=vol, tf=tf, cam=cam, ref=ref):
             uid = f"{which}.{m}"
 
             def unit():
                 t0 = time.perf_counter()
                 img = np.asarray(_render(vol, tf, cam, m, p.n_slices))
-                secs = time.perf_counter() - t0
-                mask = line_strength(img) > p.line_threshold
-                closed = isoline_closedness(mask, ref_mask, tolerance=p.tolerance_px,
-                                            min_size=p.min_curve_pixels)
                 return {"volume": which, "method": m, "n_slices": p.n_slices,
-                        "seconds_incl_compile": secs,
-                        "coverage": isoline_coverage(mask, ref_mask, tolerance=0),
-                        "coverage_tol": isoline_coverage(mask, ref_mask,
-                                                         tolerance=p.tolerance_px),
-                        "curve_pixels_ref": int(ref_mask.sum()),
-                        "curve_pixels": int(mask.sum()), **closed, **errors(img, ref),
+                        "seconds_incl_compile": time.perf_counter() - t0, **errors(img, ref),
                         "_images": {uid: img}}
             return uid, unit
 
         res = ctx.map_units([make(m) for m in p.methods], desc=f"fig5 {which}")
-        for r in res:
+        imgs = [jaxvr.io.read_exr(ctx.dir / "images" / f"{which}.{r['method']}.exr")
+                for r in res]
+        for r, img in zip(res, imgs, strict=True):  # the curve measures, from the saved images
+            mask = line_strength(img) > p.line_threshold
+            r.update(isoline_closedness(mask, ref_mask, tolerance=p.tolerance_px,
+                                        min_size=p.min_curve_pixels))
+            r["coverage"] = isoline_coverage(mask, ref_mask, tolerance=0)
+            r["coverage_tol"] = isoline_coverage(mask, ref_mask, tolerance=p.tolerance_px)
+            r["precision_tol"] = isoline_coverage(ref_mask, mask, tolerance=p.tolerance_px)
+            r["curve_pixels"], r["curve_pixels_ref"] = int(mask.sum()), int(ref_mask.sum())
             rows.append([which, r["method"], r["n_slices"], r["coverage"], r["coverage_tol"],
-                         r["curves"], r["pieces"], r["unbroken_fraction"], r["loops"],
-                         r["loops_closed"], r["rmse"]])
+                         r["precision_tol"], r["curves"], r["pieces"], r["unbroken_fraction"],
+                         r["loops"], r["loops_closed"], r["rmse"]])
         ctx.note(f"{which}: grid {info['shape_xyz']} (x, y, z) voxels, spacing "
                  f"{[round(s, 3) for s in info['spacing']]} mm; gradient domain "
                  f"{[round(g, 1) for g in info['gradient_domain']]} HU/mm; isolines at "
                  f"{[round(g, 1) for g in info['isoline_gradients']]} HU/mm; reference "
                  f"{ref_info['seconds']:.0f} s ({p.reference_subpixels}^2 rays per pixel, step "
                  f"{p.reference_step} voxel).")
-        imgs = [ref] + [jaxvr.io.read_exr(ctx.dir / "images" / f"{which}.{r['method']}.exr")
-                        for r in res]
-        panels.append(imgs)
+        panels.append([ref, *imgs])
         panel_titles.append(["reference"] + [
-            f"{r['method']}: cover {r['coverage']:.2f}, unbroken {r['unbroken']}/{r['curves']}"
+            f"{r['method']}: cover {r['coverage']:.2f}, prec. {r['precision_tol']:.2f}, "
+            f"unbroken {r['unbroken']}/{r['curves']}"
             for r in res])
         labels.append(f"{which} ({p.image_size}², {p.n_slices} slices)")
         ctx.add_images(f"{which}: reference, then each method (click for EXR)",
@@ -384,11 +402,13 @@ def run_fig5(ctx, cfg):
         "fig5", f"Fig. 5: isolines of constant gradient magnitude on the skin isosurface, "
         f"{p.image_size}², {p.n_slices} slices for every method",
         ["volume", "method", "slices", "coverage", f"coverage ±{p.tolerance_px}px",
-         "ref. curves", "pieces", "unbroken", "ref. loops", "loops closed", "RMSE"], rows,
-        fmt={"coverage": ".3f", f"coverage ±{p.tolerance_px}px": ".3f", "unbroken": ".2f",
-             "RMSE": ".4f"},
+         f"precision ±{p.tolerance_px}px", "ref. curves", "pieces", "unbroken", "ref. loops",
+         "loops closed", "RMSE"], rows,
+        fmt={"coverage": ".3f", f"coverage ±{p.tolerance_px}px": ".3f",
+             f"precision ±{p.tolerance_px}px": ".3f", "unbroken": ".2f", "RMSE": ".4f"},
         note=f"Curve pixels: blue minus red > {p.line_threshold} (premultiplied linear). "
-             "coverage: fraction of the reference's curve pixels the method shows; pieces: "
+             "coverage: fraction of the reference's curve pixels the method shows; precision: "
+             "fraction of the method's curve pixels near a reference curve pixel; pieces: "
              f"connected pieces the method shows along the reference's curves of >= "
              f"{p.min_curve_pixels} px (equal to the curve count when nothing is broken); "
              "unbroken: fraction of curves shown as one piece with their holes; loops closed: "
@@ -396,6 +416,7 @@ def run_fig5(ctx, cfg):
     fig = _panel_figure(panels, titles=panel_titles, row_labels=labels, panel_inches=2.4)
     ctx.save_plot("side_by_side", fig, title="Fig. 5 side by side",
                   caption="reference, post, segment, frustum")
+    save_compact_png(ctx, "fig5_small", fig)
     best = max((r for r in rows), key=lambda r: r[3])
     return {"title": f"{cfg.run_name}: paper Fig. 5 (isolines on an isosurface)",
             "summary": {"best coverage": f"{best[0]} {best[1]} {best[3]:.3f}"}}
@@ -471,6 +492,7 @@ def run_fig6(ctx, cfg):
                         nearest=True)
     ctx.save_plot("side_by_side", fig, title="Fig. 6 side by side",
                   caption="reference, post, segment, frustum (nearest-neighbour enlarged)")
+    save_compact_png(ctx, "fig6_small", fig)
     return {"title": f"{cfg.run_name}: paper Fig. 6 (textured isosurface)",
             "summary": {"rows": len(rows)}}
 
