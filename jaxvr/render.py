@@ -39,11 +39,14 @@ from .preintegrate import (
     exact_segment,
     preintegrate_box,
 )
+from .shearwarp import plan as shearwarp_plan
+from .shearwarp import render_object
 from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
 from .volume import Volume
 
 METHODS = ("post", "segment", "frustum")
+SLICINGS = ("view", "object")
 _TRACES: collections.Counter = collections.Counter()  # trace counts, for the retracing guard
 
 
@@ -185,6 +188,19 @@ def _brick_ranges(volume: Volume):
     return lo, hi, box_lo.reshape(-1, 3), box_hi.reshape(-1, 3)
 
 
+def _nonempty_bricks(volume, table, dt):
+    """Which bricks can hold TF mass: `(B,)` bool, with their world boxes `(B, 3)` (lower,
+    upper). A brick is empty when the TF's mean extinction over its value range, widened by one
+    bin on each side (for linear and nearest lookups), is exactly 0 (`box_mean`)."""
+    lo, hi, box_lo, box_hi = _brick_ranges(volume)
+    nf = volume.n_fields
+    widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
+                                                          strict=True)], dt)
+    vlo = lo.reshape(nf, -1).T - widen[None]
+    vhi = hi.reshape(nf, -1).T + widen[None]
+    return box_mean(table, vlo, vhi)[:, 0] > 0, box_lo, box_hi
+
+
 def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt):
     """Which `(tile, chunk)` pairs can see a non-empty brick: `(T, C)` bool.
 
@@ -192,13 +208,7 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
     each side (for linear and nearest lookups), is exactly 0 (`box_mean` from the integral
     table). A pair is active when a non-empty brick's screen footprint (plus a 2-pixel margin)
     meets the tile and its depth range meets the chunk's slab."""
-    lo, hi, box_lo, box_hi = _brick_ranges(volume)
-    nf = volume.n_fields
-    widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
-                                                          strict=True)], dt)
-    vlo = lo.reshape(nf, -1).T - widen[None]
-    vhi = hi.reshape(nf, -1).T + widen[None]
-    nonempty = box_mean(table, vlo, vhi)[:, 0] > 0  # (B,)
+    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dt)
     corners = np.stack([np.where(np.array(c)[None, :] > 0, box_hi, box_lo)
                         for c in np.ndindex(2, 2, 2)], axis=1)  # (B, 8, 3)
     rel = jnp.asarray(corners, dt) - camera.eye.astype(dt)[None, None]
@@ -361,6 +371,20 @@ def _render_single(
     return img[:h, :w]
 
 
+def _box_of(samples):
+    """Per-field `(min, max)` of a list of equal-shape sample arrays, by `where` selections.
+    Not `jnp.min`/`jnp.minimum`: their derivatives find the chosen sample by comparing it for
+    equality with the result, and XLA may compute a fused sample twice with different
+    rounding, so that no sample equals the result -- `jnp.min`'s derivative is then 0/0 = NaN
+    (seen with object slicing) and `jnp.minimum`'s silently 0. A selection's derivative follows
+    the one predicate it was computed from."""
+    lo = hi = samples[0]
+    for x in samples[1:]:
+        lo = jnp.where(x < lo, x, lo)
+        hi = jnp.where(x > hi, x, hi)
+    return lo, hi
+
+
 def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, lookup, min_texel,
               surfaceness, shading):
     """Premultiplied `rgb` `(H, W, 3)` and `alpha` `(H, W)` of one slab from its samples:
@@ -375,10 +399,9 @@ def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, looku
     if method == "segment" and formula == "exact":
         return exact_segment(table, prev, cur, d)
     if method == "segment":
-        s_min, s_max = jnp.minimum(prev, cur), jnp.maximum(prev, cur)
+        s_min, s_max = _box_of([prev, cur])
     else:
-        s_min = jnp.minimum(jnp.min(_quad(prev), axis=0), jnp.min(_quad(cur), axis=0))
-        s_max = jnp.maximum(jnp.max(_quad(prev), axis=0), jnp.max(_quad(cur), axis=0))
+        s_min, s_max = _box_of([*_quad(prev), *_quad(cur)])
     rgb, alpha = preintegrate_box(
         table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
         surfaceness=surfaceness, gradient=None if surfaceness is None else _safe_norm(grad),
@@ -396,7 +419,13 @@ def _quad(s):
 @eqx.filter_jit
 def _render_impl(volume, table, camera, depths, background, **static):
     _TRACES["render"] += 1
-    if camera.eye.ndim == 2:
+    layouts = static.pop("layouts")
+    if layouts is not None:  # object-aligned slices (jaxvr.shearwarp)
+        for key in ("surfaceness", "shading", "tile"):
+            static.pop(key)
+        one = lambda cam: render_object(volume, table, cam, layouts, **static)  # noqa: E731
+        img = jax.lax.map(one, camera) if camera.eye.ndim == 2 else one(camera)
+    elif camera.eye.ndim == 2:
         one = lambda args: _render_single(volume, table, *args, **static)  # noqa: E731
         if static["skip_empty"] or static["early_termination"] > 0:
             # one camera after another, so that the skipping conds stay conds (under vmap a
@@ -434,6 +463,8 @@ def render(
     tile: int | None = 64,
     skip_empty: bool = True,
     early_termination: float = 0.0,
+    slicing: str = "view",
+    oversample: int = 1,
 ) -> Float[Array, "*n H W 4"]:
     """Render `volume` through `tf` seen by `camera`: premultiplied linear RGBA `(H, W, 4)`
     (`(N, H, W, 4)` for a batched camera from `orbit`/`stack_cameras`).
@@ -455,6 +486,14 @@ def render(
     is unchanged. `early_termination=t > 0` skips a tile's remaining chunks once every pixel's
     opacity is >= 1 - t: each pixel then changes by at most t. Batched cameras render one after
     another when skipping is on (a cond under vmap runs both branches), in parallel otherwise.
+
+    `slicing`: `"view"` (view-aligned slices, every sample a trilinear gather) or `"object"`
+    (orthographic cameras only: the volume's own slices along the principal axis, sampled
+    without gathers, composited into an intermediate image of `oversample` pixels per voxel
+    and warped to the output -- shear-warp, `jaxvr.shearwarp`). With `"object"`, `n_slices` /
+    `slice_distance` count slices along the principal axis (default: one per voxel slice),
+    `depths`, `tile`, `surfaceness` and `shading` do not apply, and batched cameras render one
+    after another.
 
     `tf` is a TF module, a `TFTable` or an `IntegralTable` with as many dimensions as the volume
     has fields. Compiled once per static configuration; differentiable w.r.t. TF parameters and
@@ -485,7 +524,36 @@ def render(
                          f"{volume.n_fields}")
     if int(chunk) < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
-    if depths is None:
+    if slicing not in SLICINGS:
+        raise ValueError(f"slicing must be one of {SLICINGS}, got {slicing!r}")
+    layouts = None
+    if slicing == "object":
+        if camera.projection != "orthographic":
+            raise ValueError("slicing='object' (shear-warp) supports orthographic cameras only; "
+                             "use slicing='view' for a perspective camera")
+        if surfaceness is not None or shading is not None:
+            raise ValueError("slicing='object' has no eye-space gradients: surfaceness and "
+                             "shading need slicing='view' with method='frustum'")
+        if depths is not None:
+            raise ValueError("slicing='object' slices the volume along its principal axis: give "
+                             "n_slices or slice_distance, not depths")
+        if n_slices is not None and slice_distance is not None:
+            raise ValueError("give n_slices or slice_distance, not both")
+        if n_slices is not None and int(n_slices) < 2:
+            raise ValueError(f"n_slices must be >= 2, got {n_slices}")
+        if slice_distance is not None and not float(slice_distance) > 0:
+            raise ValueError(f"slice_distance must be > 0, got {slice_distance}")
+        if int(oversample) != oversample or not 1 <= int(oversample) <= 8:
+            raise ValueError(f"oversample must be an integer in [1, 8], got {oversample!r}")
+        layouts = shearwarp_plan(volume, camera, n_slices=n_slices,
+                                 slice_distance=slice_distance, oversample=int(oversample))
+        n_steps = min(lay[1] for lay in layouts) - (0 if method == "post" else 1)
+        depths = jnp.zeros((2,), volume.dtype)  # unused
+        if camera.eye.ndim == 2:
+            depths = jnp.broadcast_to(depths, (camera.eye.shape[0], 2))
+        if not 0.0 <= float(early_termination) < 1.0:
+            raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
+    elif depths is None:
         if n_slices is None and slice_distance is None:
             slice_distance = float(min(volume.spacing))
         if camera.eye.ndim == 2:
@@ -512,13 +580,14 @@ def render(
         raise ValueError(f"tile must be >= 1 or None, got {tile}")
     if not 0.0 <= float(early_termination) < 1.0:
         raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
-    n_steps = depths.shape[-1] - (0 if method == "post" else 1)
+    if layouts is None:
+        n_steps = depths.shape[-1] - (0 if method == "post" else 1)
     chunk = max(1, min(int(chunk), n_steps))
     return _render_impl(volume, table, camera, depths, background, method=method,
                         formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
                         surfaceness=surfaceness, shading=shading, chunk=chunk,
                         tile=None if tile is None else int(tile), skip_empty=bool(skip_empty),
-                        early_termination=float(early_termination))
+                        early_termination=float(early_termination), layouts=layouts)
 
 
-__all__ = ["METHODS", "Phong", "bounding_sphere", "camera_at", "render", "slice_depths"]
+__all__ = ["METHODS", "SLICINGS", "Phong", "bounding_sphere", "camera_at", "render", "slice_depths"]

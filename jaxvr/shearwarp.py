@@ -1,0 +1,295 @@
+"""Object-aligned slicing (shear-warp factorisation, Lacroute & Levoy 1994) for orthographic
+cameras: `render(..., slicing="object")`.
+
+The view-aligned renderer (`jaxvr.render`, the default) samples every slice at arbitrary
+world points: 8 gathers per trilinear sample. Here the slices are the volume's own voxel slices
+along the *principal axis* (the axis most parallel to the view direction, in voxel units), and
+the rays are those of an *intermediate image* aligned with the slices and sheared with them: in
+slice `k` the ray of intermediate pixel `(U, V)` passes through voxel coordinates
+`(U + k s_i, V + k s_j)`, `s_i = v_i / v_k`, `s_j = v_j / v_k` (`v`: the view direction in voxel
+units). Every sample of a slice therefore has the *same* interpolation weights: a slice is
+sampled by placing it in a buffer at an integer offset and blending 4 shifted windows with 4
+scalar weights (and 2 slices with 2 weights between voxel slices) -- no gathers. The composited
+intermediate image is then warped to the output pixels by one bilinear lookup per pixel (the
+only gather besides the TF lookups).
+
+Methods, formulas, lookups and TFs are those of the view-aligned renderer (`render._classify`);
+a slab of intermediate pixel `(U, V)` between slices `k0` and `k1` has the exact length of its
+ray inside the box of voxel centres, `(min(k1, kb) - max(k0, ka))^+ / |v_k|` world units. The
+frustum of an intermediate pixel has its 8 corners at `(U +- 1/2m, V +- 1/2m)` on the two
+slices. `oversample = m` sets the intermediate image's resolution to `m` pixels per voxel
+(VolPack's is 1): its samples fall into `m^2` phases, each with constant weights.
+
+What differs from view-aligned slicing: the sampling rate along a ray is one per slice along the
+principal axis (the world step `1 / |v_k|` grows to sqrt(3) voxels at 45 degrees on two axes), and
+the output is a resampling of the intermediate image, so the error has an image-space part that
+falls with `oversample`. Perspective cameras (whose shear-warp needs a per-slice scale) and
+surfaceness/shading (which need eye-space gradients) are not supported here: `render` raises a
+`ValueError` naming them.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .camera import Camera
+from .preintegrate import absolute_eps
+from .volume import Volume
+
+# slice axis (world x=0, y=1, z=2) -> the two in-slice world axes (i, j)
+_INPLANE = {0: (2, 1), 1: (2, 0), 2: (1, 0)}
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample: int):
+    """Static layout per principal axis: a tuple of `(axis, n_slices, NU, NV, m)`, one entry per
+    axis some camera of (batched) `camera` looks along (all 3 when the camera is traced). The
+    intermediate image `(NU, NV)` is sized for the largest shear of those cameras."""
+    shape_xyz = volume.shape[::-1]
+    sp = np.asarray(volume.spacing, np.float64)
+    m = int(oversample)
+    concrete = _is_concrete(camera.forward)
+    if concrete:
+        fwd = np.asarray(camera.forward, np.float64).reshape(-1, 3)
+        v = fwd / sp[None]
+        axes = np.argmax(np.abs(v), axis=1)
+    out = []
+    for a in range(3):
+        if concrete and not np.any(axes == a):
+            continue
+        i, j = _INPLANE[a]
+        nk, ni, nj = shape_xyz[a], shape_xyz[i], shape_xyz[j]
+        if concrete:
+            va = v[axes == a]
+            smax_i = float(np.max(np.abs(va[:, i] / va[:, a])))
+            smax_j = float(np.max(np.abs(va[:, j] / va[:, a])))
+            # round up (to 1/16) so that nearby views share one compiled layout
+            smax_i, smax_j = (min(1.0, math.ceil(s * 16 + 1e-9) / 16) for s in (smax_i, smax_j))
+        else:
+            smax_i = smax_j = 1.0
+        if n_slices is not None:
+            s = int(n_slices)
+        elif slice_distance is not None:
+            s = int(math.ceil((nk - 1) * sp[a] / float(slice_distance) - 1e-9)) + 1
+        else:
+            s = nk
+        s = max(s, 2)
+        nu = _round_up(math.ceil(m * (ni - 1 + (nk - 1) * smax_i)) + 3 * m, m)
+        nv = _round_up(math.ceil(m * (nj - 1 + (nk - 1) * smax_j)) + 3 * m, m)
+        out.append((a, s, nu, nv, m))
+    return tuple(out)
+
+
+def _round_up(n, m):
+    return -(-n // m) * m
+
+
+def _sample_slice(vol_t, kpos, c_i, c_j, n_i, n_j, m):
+    """Values `(n_i, n_j, F)` of the transposed volume `vol_t` `(F, nk, ni, nj)` at the points
+    `(kpos, c_i + u / m, c_j + w / m)` (voxel coordinates, `u < n_i`, `w < n_j`, both multiples
+    of `m`): linear between the two voxel slices around `kpos`, bilinear in the slice with one
+    pair of weights per phase `(u mod m, w mod m)`. Points up to one voxel outside the slice get
+    the edge values, farther ones 0 (the caller gives their rays no length there). No gathers:
+    one dynamic update and `m^2` dynamic windows with per-slice offsets. Needs `c_i, c_j <= -1`
+    and `-c + ni + 2 <= n / m + 1` per axis (the layout of `plan` guarantees both)."""
+    f, nk, ni, nj = vol_t.shape
+    k0 = jnp.clip(jnp.floor(kpos), 0, nk - 2)
+    t = kpos - k0
+    two = jax.lax.dynamic_slice_in_dim(vol_t, k0.astype(jnp.int32), 2, axis=1)
+    sl = two[:, 0] * (1 - t) + two[:, 1] * t  # (F, ni, nj)
+    sl = jnp.pad(sl, ((0, 0), (1, 1), (1, 1)), mode="edge")  # sl'[x + 1] = sl[x], x in [-1, ni]
+    pi, pj = n_i // m, n_j // m
+    b_i, b_j = jnp.floor(c_i), jnp.floor(c_j)
+    # buf[o + y] = sl'[y] with o = -(b + 1): buf[p] = sl'[b + 1 + p] = sl[b + p]
+    zero = jnp.zeros((), jnp.int32)
+    buf = jnp.zeros((f, pi + 2, pj + 2), vol_t.dtype)
+    buf = jax.lax.dynamic_update_slice(
+        buf, sl, (zero, (-(b_i + 1)).astype(jnp.int32), (-(b_j + 1)).astype(jnp.int32)))
+    rows = []
+    for p in range(m):
+        x = c_i + p / m
+        wi = x - jnp.floor(x)
+        si = (jnp.floor(x) - b_i).astype(jnp.int32)  # 0 or 1
+        row = []
+        for q in range(m):
+            y = c_j + q / m
+            wj = y - jnp.floor(y)
+            sj = (jnp.floor(y) - b_j).astype(jnp.int32)
+            win = jax.lax.dynamic_slice(buf, (zero, si, sj), (f, pi + 1, pj + 1))
+            row.append((1 - wi) * ((1 - wj) * win[:, :-1, :-1] + wj * win[:, :-1, 1:])
+                       + wi * ((1 - wj) * win[:, 1:, :-1] + wj * win[:, 1:, 1:]))
+        rows.append(jnp.stack(row))
+    ph = jnp.stack(rows)  # (m, m, F, pi, pj)
+    return ph.transpose(3, 0, 4, 1, 2).reshape(pi * m, pj * m, f)
+
+
+def _inside_interval(start, slope, n):
+    """Interval `[k_lo, k_hi]` of `k` with `0 <= start + k slope <= n - 1` (elementwise)."""
+    moving = slope != 0
+    sl = jnp.where(moving, slope, jnp.ones_like(slope))
+    k0, k1 = (0 - start) / sl, (n - 1 - start) / sl
+    inside = (start >= 0) & (start <= n - 1)
+    big = jnp.full_like(start, jnp.inf)
+    lo = jnp.where(moving, jnp.minimum(k0, k1), jnp.where(inside, -big, big))
+    hi = jnp.where(moving, jnp.maximum(k0, k1), jnp.where(inside, big, -big))
+    return lo, hi
+
+
+def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, eps, lookup,
+                 min_texel, chunk, skip_empty, early_termination):
+    """One orthographic camera looking along principal axis `layout[0]`: RGBA `(H, W, 4)`.
+    `nonempty_k` `(B, 2)`: slice-coordinate ranges of the non-empty bricks along that axis
+    (rows of `+inf, -inf` for empty ones)."""
+    from .render import _classify
+
+    a, n_s, nu, nv, m = layout
+    i_ax, j_ax = _INPLANE[a]
+    dt = volume.dtype
+    vol_t = jnp.transpose(volume.fields, (0, 3 - a, 3 - i_ax, 3 - j_ax))
+    _, nk, ni, nj = vol_t.shape
+    sp = jnp.asarray(volume.spacing, dt)
+    org = jnp.asarray(volume.origin, dt)
+    v = camera.forward.astype(dt) / sp  # voxel units per world unit along the ray
+    va = v[a]
+    s_i, s_j = v[i_ax] / va, v[j_ax] / va
+    unit = 1.0 / jnp.abs(va)  # world length of one slice step along a ray
+    forward = va > 0
+    step = (nk - 1) / (n_s - 1)
+    ts = jnp.arange(n_s, dtype=dt)
+    kpos = jnp.where(forward, ts * step, (nk - 1) - ts * step)  # front to back
+    u0 = jnp.minimum(0.0, -(nk - 1) * s_i) - 1.0  # intermediate coordinate of pixel 0
+    w0 = jnp.minimum(0.0, -(nk - 1) * s_j) - 1.0
+    corners = method == "frustum"
+    half = 0.5 / m if corners else 0.0
+    n_i, n_j = (nu + m, nv + m) if corners else (nu, nv)  # corner grid: NU + 1 rounded up
+
+    # the part of each centre ray inside the box of voxel centres, in slice coordinates
+    uc = u0 + jnp.arange(nu, dtype=dt) / m
+    wc = w0 + jnp.arange(nv, dtype=dt) / m
+    lo_i, hi_i = _inside_interval(uc, s_i, ni)
+    lo_j, hi_j = _inside_interval(wc, s_j, nj)
+    ka = jnp.maximum(jnp.maximum(lo_i[:, None], lo_j[None, :]), 0.0)
+    kb = jnp.minimum(jnp.minimum(hi_i[:, None], hi_j[None, :]), nk - 1.0)
+    hit = kb > ka
+    ka, kb = jnp.where(hit, ka, 0.0), jnp.where(hit, kb, 0.0)
+
+    # slabs [k0, k1] (ascending) per step, sampled at kpos (post: the slab's centre)
+    if method == "post":
+        k_lo = jnp.clip(kpos - 0.5 * step, 0, nk - 1)
+        k_hi = jnp.clip(kpos + 0.5 * step, 0, nk - 1)
+        zs = kpos
+    else:
+        k_lo, k_hi = jnp.minimum(kpos[:-1], kpos[1:]), jnp.maximum(kpos[:-1], kpos[1:])
+        zs = kpos[1:]
+    n_steps = zs.shape[0]
+    n_chunks = -(-n_steps // chunk)
+    pad = n_chunks * chunk - n_steps
+    if pad:  # padded steps: empty slabs at the last sample
+        zs, k_lo, k_hi = (jnp.concatenate([x, jnp.broadcast_to(zs[-1:], (pad,))])
+                          for x in (zs, k_lo, k_hi))
+    zs_c, lo_c, hi_c = (x.reshape(n_chunks, chunk) for x in (zs, k_lo, k_hi))
+    if skip_empty:
+        c_lo, c_hi = jnp.min(lo_c, 1) - 1.0, jnp.max(hi_c, 1) + 1.0
+        active = jnp.any((nonempty_k[None, :, 1] >= c_lo[:, None])
+                         & (nonempty_k[None, :, 0] <= c_hi[:, None]), axis=1)
+    else:
+        active = jnp.ones((n_chunks,), bool)
+    eps_abs = absolute_eps(eps, table, dt)
+
+    def sample(k):
+        return _sample_slice(vol_t, k, u0 - half + k * s_i, w0 - half + k * s_j, n_i, n_j,
+                             m)[: nu + (1 if corners else 0), : nv + (1 if corners else 0)]
+
+    def step_fn(carry, xs):
+        acc, prev = carry
+        k, k0, k1 = xs
+        cur = sample(k)
+        d = jnp.maximum(jnp.minimum(k1, kb) - jnp.maximum(k0, ka), 0.0) * unit
+        rgb, alpha = _classify(table, prev, cur, d, None, method=method, formula=formula,
+                               eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
+                               surfaceness=None, shading=None)
+        seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
+        return (acc + (1.0 - acc[..., 3:]) * seg, cur), None
+
+    @jax.checkpoint
+    def chunk_body(carry, xs):
+        k, k0, k1, act = xs
+
+        def run(c):
+            return jax.lax.scan(step_fn, c, (k, k0, k1))[0]
+
+        def skip(c):  # keep the slice buffer current for the next chunk's first segment
+            acc, prev = c
+            return acc, (prev if method == "post" else sample(k[-1]))
+
+        if not (skip_empty or early_termination > 0):
+            return run(carry), None
+        go = act
+        if early_termination > 0:
+            opaque = jnp.where(hit, carry[0][..., 3], 1.0)
+            go = go & (jnp.min(opaque) < 1.0 - early_termination)
+        return jax.lax.cond(go, run, skip, carry), None
+
+    acc0 = jnp.zeros((nu, nv, 4), dt)
+    prev0 = sample(kpos[0]) if method != "post" else jnp.zeros((nu, nv, volume.n_fields), dt)
+    inter = jax.lax.scan(chunk_body, (acc0, prev0), (zs_c, lo_c, hi_c, active))[0][0]
+
+    # warp: each output pixel's ray meets slice k = 0 at intermediate coordinates (U, V)
+    o, _ = camera.rays(corners=False)
+    q = (o.astype(dt) - org[None, None]) / sp[None, None]  # (H, W, 3) voxel coords (x, y, z)
+    uu = (q[..., i_ax] - q[..., a] * s_i - u0) * m
+    ww = (q[..., j_ax] - q[..., a] * s_j - w0) * m
+    return _bilinear_zero(inter, uu, ww)
+
+
+def _bilinear_zero(img, u, w):
+    """Bilinear lookup of `img` `(NU, NV, C)` at fractional pixel indices `u`, `w` `(H, W)`;
+    zero outside."""
+    nu, nv = img.shape[:2]
+    u0, w0 = jnp.floor(u), jnp.floor(w)
+    fu, fw = (u - u0)[..., None], (w - w0)[..., None]
+    out = 0.0
+    for du, wu in ((0, 1 - fu), (1, fu)):
+        for dw, ww in ((0, 1 - fw), (1, fw)):
+            iu, iw = u0 + du, w0 + dw
+            ok = (iu >= 0) & (iu <= nu - 1) & (iw >= 0) & (iw <= nv - 1)
+            val = img[jnp.clip(iu, 0, nu - 1).astype(jnp.int32),
+                      jnp.clip(iw, 0, nv - 1).astype(jnp.int32)]
+            out = out + wu * ww * jnp.where(ok[..., None], val, 0.0)
+    return out
+
+
+def nonempty_slices(volume: Volume, table, axis: int, dtype):
+    """Slice-coordinate ranges `(B, 2)` along world axis `axis` of the bricks whose TF mass is
+    not zero (empty bricks get `(+inf, -inf)`), from `render._nonempty_bricks`."""
+    from .render import _nonempty_bricks
+
+    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype)
+    o, s = volume.origin[axis], volume.spacing[axis]
+    lo = (jnp.asarray(box_lo[:, axis], dtype) - o) / s
+    hi = (jnp.asarray(box_hi[:, axis], dtype) - o) / s
+    return jnp.stack([jnp.where(nonempty, lo, jnp.inf), jnp.where(nonempty, hi, -jnp.inf)], -1)
+
+
+def render_object(volume, table, camera, layouts, **static):
+    """Object-aligned rendering of one orthographic camera: RGBA `(H, W, 4)`. With several
+    principal-axis `layouts` the axis is chosen at run time (`lax.switch`)."""
+    dt = volume.dtype
+    ranges = {lay[0]: nonempty_slices(volume, table, lay[0], dt) if static["skip_empty"]
+              else jnp.zeros((1, 2), dt) for lay in layouts}
+    branches = [
+        (lambda cam, lay=lay: _render_axis(volume, table, cam, lay, ranges[lay[0]], **static))
+        for lay in layouts
+    ]
+    if len(branches) == 1:
+        return branches[0](camera)
+    v = jnp.abs(camera.forward.astype(dt) / jnp.asarray(volume.spacing, dt))
+    axis = jnp.argmax(v)
+    present = jnp.asarray([lay[0] for lay in layouts])
+    index = jnp.argmax(present == axis)
+    return jax.lax.switch(index, branches, camera)
