@@ -42,10 +42,11 @@ def best_time(f, repeats):
     first = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(f())
-        runs.append(time.perf_counter() - t0)
-    return min(runs), max(first - min(runs), 0.0), out
+        runs.append((time.perf_counter() - t0, time.process_time() - c0))
+    best, cpu = min(runs)
+    return best, max(first - best, 0.0), out, cpu / best
 
 
 def worker(args):
@@ -72,9 +73,9 @@ def worker(args):
 
     # 1. forward, views split
     sharded = jax.jit(lambda t: jaxvr.render_sharded(vol, t, cams, split="views", **fwd_kw))
-    t, c, img = best_time(lambda: sharded(tf), args.repeats)
+    t, c, img, cores = best_time(lambda: sharded(tf), args.repeats)
     ref = jaxvr.render(vol, tf, cams, **fwd_kw)
-    rows["forward"] = {"s": t, "compile_s": c, "views_per_s": args.views / t,
+    rows["forward"] = {"s": t, "compile_s": c, "views_per_s": args.views / t, "cores": cores,
                        "max_diff": float(jnp.max(jnp.abs(img - ref)))}
 
     # 2. gradient of a loss over the views
@@ -86,18 +87,18 @@ def worker(args):
         return jnp.mean((im - target) ** 2)
 
     g_sh = jax.jit(jax.grad(lambda p: loss(p, jaxvr.render_sharded, split="views")))
-    t, c, g = best_time(lambda: g_sh(params), args.repeats)
+    t, c, g, cores = best_time(lambda: g_sh(params), args.repeats)
     g_ref = jax.jit(jax.grad(lambda p: loss(p, jaxvr.render)))(params)
     rel = max(float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
               for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g_ref), strict=True))
-    rows["gradient"] = {"s": t, "compile_s": c, "views_per_s": args.views / t,
+    rows["gradient"] = {"s": t, "compile_s": c, "views_per_s": args.views / t, "cores": cores,
                         "max_rel_diff": rel}
 
     # 3. one big view, tiles split
     tiled = jax.jit(lambda t: jaxvr.render_sharded(vol, t, one, split="tiles", **fwd_kw))
-    t, c, img = best_time(lambda: tiled(tf), args.repeats)
+    t, c, img, cores = best_time(lambda: tiled(tf), args.repeats)
     ref = jaxvr.render(vol, tf, one, **fwd_kw)
-    rows["tiles"] = {"s": t, "compile_s": c, "frames_per_s": 1.0 / t,
+    rows["tiles"] = {"s": t, "compile_s": c, "frames_per_s": 1.0 / t, "cores": cores,
                      "max_diff": float(jnp.max(jnp.abs(img - ref)))}
     print("RESULT " + json.dumps(rows), flush=True)
 
@@ -133,9 +134,10 @@ def report(results, args, load_before, load_after, wall):
         f"{args.slices} slices. Times: best of {args.repeats} after a compiling run.",
         "",
         "**On this 2-core machine true scaling is capped at 2x**: forced host devices are "
-        "threads sharing the same cores, and one XLA CPU device already uses both. These "
-        "figures show the overhead and gain of splitting here; devices with their own compute "
-        "(GPUs, hosts) are where the split pays.",
+        "threads sharing the same two cores. Where the cores-busy figures below stay under 1, "
+        "other jobs left this run less than one core and no parallel gain can show: the rows "
+        "then measure what the split costs (and that it changes nothing). Devices with their "
+        "own compute (GPUs, hosts) are where the split pays.",
         "",
         f"| devices | forward, {args.views} views at {args.size}^2 (views/s) | speed-up | "
         f"gradient, {args.views} views (views/s) | speed-up | one view at {2 * args.size}^2, "
@@ -155,15 +157,23 @@ def report(results, args, load_before, load_after, wall):
         "Compile time (s) and agreement with one-device `render` in the same process "
         "(float32; images: max abs; gradients: max abs relative to the largest entry):",
         "",
-        "| devices | compile forward / gradient / tiles (s) | forward max diff | "
-        "gradient max rel diff | tiles max diff |",
-        "|---|---|---|---|---|",
+        "| devices | compile forward / gradient / tiles (s) | cores busy forward / gradient / "
+        "tiles | forward max diff | gradient max rel diff | tiles max diff |",
+        "|---|---|---|---|---|---|",
     ]
     for r in results:
         f, g, t = r["forward"], r["gradient"], r["tiles"]
         lines.append(f"| {r['devices']} | {f['compile_s']:.1f} / {g['compile_s']:.1f} / "
-                     f"{t['compile_s']:.1f} | {f['max_diff']:.1e} | {g['max_rel_diff']:.1e} | "
+                     f"{t['compile_s']:.1f} | {f['cores']:.2f} / {g['cores']:.2f} / "
+                     f"{t['cores']:.2f} | {f['max_diff']:.1e} | {g['max_rel_diff']:.1e} | "
                      f"{t['max_diff']:.1e} |")
+    lines += [
+        "",
+        "Cores busy: the worker's CPU time over wall time in the best run (2 at most here). "
+        "With other jobs on the machine, more device threads also take a larger share of "
+        "the contended cores, which flatters the multi-device rows; the load average above "
+        "says how contended the run was.",
+    ]
     lines += [
         "",
         "Views split: each device renders whole views (the view count is padded to a multiple "
@@ -179,17 +189,21 @@ def report(results, args, load_before, load_after, wall):
         "import jax",
         "jax.distributed.initialize()  # or (coordinator_address='host0:1234',",
         "                              #     num_processes=P, process_id=i)",
+        "import numpy as np",
         "import jaxvr",
-        "from jax.experimental import multihost_utils",
         "",
-        "images = jaxvr.render_sharded(volume, tf, cameras)    # every process, same arguments",
-        "images = multihost_utils.process_allgather(images, tiled=True)  # (N, H, W, 4) on each",
+        "images = jaxvr.render_sharded(volume, tf, cameras)  # every process, same arguments",
+        "np.asarray(images)  # eager calls return images replicated on every device: (N, H, W, 4)",
+        "# inside your own jax.jit the output is laid out by XLA; gather it with",
+        "# multihost_utils.process_allgather(images, tiled=True)",
         "result = jaxvr.fit(volume, cameras, targets, tf, devices=jaxvr.device_mesh())",
         "```",
         "",
         "`jax.distributed.initialize` must come before any other JAX call; on SLURM and cloud "
         "TPU it needs no arguments. Every process passes the same (host-local) volume, TF and "
-        "cameras; `jit` treats them as replicated.",
+        "cameras; `jit` treats them as replicated. Tested here with 2 processes x 2 CPU "
+        "devices joined by `jax.distributed` (gloo): `pytest -m slow tests/test_sharding.py -k "
+        "two_processes` (images and fit losses equal one device's).",
         "",
     ]
     return "\n".join(lines)

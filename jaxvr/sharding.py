@@ -175,6 +175,20 @@ def _tile_cameras(cams: Camera, grid, tile_shape) -> Camera:
                   per_item(cams.pixel_size), (th, tw), cams.projection)
 
 
+def _onto_mesh(tree, mesh: Mesh):
+    """Committed arrays whose devices are not the mesh's, replicated onto the mesh (a `jit`
+    over the mesh rejects them otherwise); uncommitted arrays and NumPy pass unchanged."""
+    target = NamedSharding(mesh, PartitionSpec())
+    mesh_devices = set(mesh.devices.flat)
+
+    def move(x):
+        if isinstance(x, jax.Array) and x.committed and x.sharding.device_set != mesh_devices:
+            return jax.device_put(x, target)
+        return x
+
+    return jax.tree_util.tree_map(move, tree)
+
+
 def _pad_items(x, n_items):
     n = x.shape[0]
     if n == n_items:
@@ -303,6 +317,8 @@ def render_sharded(
     # trace (jit, grad) XLA lays them out as the consumer needs (a loss reduces per device)
     replicate = not any(isinstance(x, jax.core.Tracer) for x in
                         jax.tree_util.tree_leaves((volume, tf, cameras, render_kwargs)))
+    if replicate:  # arrays committed to other devices: copy them onto every mesh device
+        volume, tf, cams, kw = _onto_mesh((volume, tf, cams, kw), mesh)
     if split == "views":
         n_items = -(-n // d) * d
         plan = _Plan(n, batched, "views", (1, 1), (h, w), n_items, False, replicate)

@@ -128,7 +128,9 @@ cams = jaxvr.orbit(6, radius=3.0, image_size=(9, 7), projection="perspective", f
 kw = dict(method="frustum", n_slices=8)
 ref = render(vol, tf, cams, **kw)
 out["views"] = maxdiff(render_sharded(vol, tf, cams, split="views", **kw), ref)
-out["tiles_auto"] = maxdiff(render_sharded(vol, tf, cams, **kw), ref)
+# (the volume committed to one device: render_sharded copies it onto the mesh)
+out["tiles_auto"] = maxdiff(render_sharded(jax.device_put(vol, jax.devices()[2]), tf, cams,
+                                           **kw), ref)
 out["alpha_max"] = float(jnp.max(ref[..., 3]))
 
 # gradients of a loss over sharded renders, under jit, w.r.t. TF parameters and volume values
