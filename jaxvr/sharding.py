@@ -41,11 +41,14 @@ Several hosts. Start every process with the same program, call
 (on managed clusters, SLURM or cloud TPU, with no arguments) *before* any other JAX call; then
 `jax.devices()` lists every process's devices and `device_mesh()` spans them all. Every process
 calls `render_sharded` (or `fit(..., devices=...)`) with the same arguments (same volume, TF,
-cameras: host-local NumPy or fully replicated arrays, which `jit` treats as replicated). The
-result is a global `jax.Array` sharded over the mesh: read it on every host with
-`jax.experimental.multihost_utils.process_allgather(images)`, or use its
-`addressable_shards`. On one CPU host, `XLA_FLAGS=--xla_force_host_platform_device_count=4`
-(set before JAX is imported) gives 4 devices to try this with.
+cameras: host-local, uncommitted arrays or NumPy, which `jit` treats as replicated). Called
+eagerly, `render_sharded` returns the images replicated on every device, so `np.asarray`
+reads them on every host; inside a `jit` of your own the output is laid out by XLA, and
+`jax.experimental.multihost_utils.process_allgather(images, tiled=True)` gathers it. Tested
+with 2 processes x 2 CPU devices joined by `jax.distributed` (gloo collectives; the slow test
+in `tests/test_sharding.py`). On one CPU host,
+`XLA_FLAGS=--xla_force_host_platform_device_count=4` (set before JAX is imported) gives 4
+devices to try the splits with.
 """
 
 import dataclasses
