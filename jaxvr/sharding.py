@@ -23,10 +23,14 @@ or option of `render` works here unchanged. Two splits:
   Perspective tiles render with `skip_empty=False` (the off-centre projection is not what the
   skipping's brick projection models; skipping never changes the image, only the time).
   `early_termination > 0` decides per tile, so there the tiled image is within the same bound
-  `t` of the full render, not equal to it.
+  `t` of the full render, not equal to it. Shear-warp renders (`slicing="object"`) are split
+  by views only; inside `shard_map` their cameras are traced, so shear-warp sizes its
+  intermediate image for the largest shear (measured: equal to one device within 2e-7 in
+  float32).
 
 `split="auto"` (the default) splits views when the view count is a multiple of the device
-count (or when `early_termination > 0`, padding then), and otherwise cuts every view into
+count (or when `early_termination > 0` or `slicing="object"`, padding then: shear-warp
+renders are split by views only), and otherwise cuts every view into
 `D / gcd(N, D)` tiles, so that the `lcm(N, D)` items divide evenly and no device idles.
 
 Differentiation: the replicated inputs' cotangents are summed over devices by the transpose of
@@ -300,9 +304,13 @@ def render_sharded(
             raise ValueError("grid applies to split='tiles' (or 'auto'), not split='views'")
         split = "tiles"
     early = float(render_kwargs.get("early_termination", 0.0))
+    view_slicing = render_kwargs.get("slicing", "view") == "view"
     requested = split
     if split == "auto":
-        split = "views" if (n % d == 0 or early > 0) else "tiles"
+        split = "views" if (n % d == 0 or early > 0 or not view_slicing) else "tiles"
+    if split == "tiles" and not view_slicing:
+        raise ValueError("split='tiles' needs slicing='view' (a shear-warp render's "
+                         "intermediate image belongs to the whole view): use split='views'")
     if split == "views":
         if n < d and requested == "views":
             raise ValueError(

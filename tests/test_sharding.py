@@ -93,6 +93,8 @@ def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="not both"):
         render_sharded(vol, tf, cams, devices=1, split="tiles", n_slices=4,
                        depths=jnp.linspace(2.0, 4.0, 5))
+    with pytest.raises(ValueError, match="needs slicing='view'"):
+        render_sharded(vol, tf, cams, devices=1, split="tiles", slicing="object")
     with pytest.raises(ValueError, match="jaxvr.Camera"):
         render_sharded(vol, tf, [cams])
     with pytest.raises(ValueError, match="jax.Device"):
