@@ -300,7 +300,7 @@ def _panel_figure(rows, *, titles, row_labels, panel_inches=2.0, nearest=False):
     return fig
 
 
-def save_compact_png(ctx, name: str, fig, *, dpi: int = 80, colors: int = 64) -> None:
+def save_compact_png(ctx, name: str, fig, *, dpi: int = 72, colors: int = 32) -> None:
     """Save a matplotlib figure as `plots/<name>.png`, palette-quantised to `colors` colours
     (a few tens of KB: the copies under docs/img are these)."""
     import io
@@ -317,6 +317,68 @@ def save_compact_png(ctx, name: str, fig, *, dpi: int = 80, colors: int = 64) ->
     out = io.BytesIO()
     img.save(out, format="PNG", optimize=True)
     atomic_write_bytes(ctx.dir / "plots" / f"{name}.png", out.getvalue())
+
+
+def docs_figure(run_dir, out_png) -> None:
+    """Rebuild the compact side-by-side figure of a finished `paper_fig5` / `paper_fig6` run
+    directory from its images and unit results and write it to `out_png` (what
+    `plots/fig5_small.png` / `fig6_small.png` hold). Command line:
+    `python -m jaxvr.runner.kinds.paper RUN_DIR OUT.png`."""
+    import json
+    import types
+    from pathlib import Path
+
+    from ..config import load_config
+
+    run_dir = Path(run_dir)
+    cfg = load_config(run_dir / "config.yaml")
+    units = {q.stem: json.loads(q.read_text()) for q in (run_dir / "units").glob("*.json")}
+    exr = lambda n: jaxvr.io.read_exr(run_dir / "images" / f"{n}.exr")  # noqa: E731
+    rows, titles, labels = [], [], []
+    if cfg.kind == "paper_fig5":
+        p = cfg.paper_fig5
+        for which in p.volumes:
+            ref = exr(f"{which}.reference")
+            ref_mask = line_strength(ref) > p.line_threshold
+            row, tt = [ref], ["reference"]
+            for m in p.methods:
+                img = exr(f"{which}.{m}")
+                mask = line_strength(img) > p.line_threshold
+                c = isoline_closedness(mask, ref_mask, tolerance=p.tolerance_px,
+                                       min_size=p.min_curve_pixels)
+                row.append(img)
+                tt.append(f"{m}\ncover {isoline_coverage(mask, ref_mask):.2f} · prec. "
+                          f"{isoline_coverage(ref_mask, mask, tolerance=p.tolerance_px):.2f} · "
+                          f"unbroken {c['unbroken']}/{c['curves']}")
+            rows.append(row)
+            titles.append(tt)
+            labels.append(f"{which} ({p.image_size}², {p.n_slices} slices)")
+        fig = _panel_figure(rows, titles=titles, row_labels=labels, panel_inches=2.4)
+    elif cfg.kind == "paper_fig6":
+        p = cfg.paper_fig6
+        for size in p.image_sizes:
+            ref = exr(f"s{size}.reference")
+            vol, _, cam = fig6_scene(p, size)
+            cutoff = p.hf_cutoff * texture_frequency(cam, vol, p.texture_direction, p.periods)
+            e_ref = high_frequency_energy(luminance(ref), cutoff)
+            row, tt = [ref], ["reference"]
+            for m in p.methods:
+                u = units[f"s{size}.{m}"]
+                row.append(exr(f"s{size}.{m}"))
+                tt.append(f"{m}\nRMSE {u['rmse']:.3f} · HF {u['hf_energy'] / e_ref:.2f}x ref.")
+            rows.append(row)
+            titles.append(tt)
+            labels.append(f"{size}²")
+        fig = _panel_figure(rows, titles=titles, row_labels=labels, panel_inches=2.0,
+                            nearest=True)
+    else:
+        raise ValueError(f"{run_dir} is a {cfg.kind!r} run, not paper_fig5 / paper_fig6")
+    ctx = types.SimpleNamespace(dir=Path(out_png).parent / ".tmp_docs_figure")
+    (ctx.dir / "plots").mkdir(parents=True, exist_ok=True)
+    save_compact_png(ctx, "figure", fig)
+    (ctx.dir / "plots" / "figure.png").replace(out_png)
+    (ctx.dir / "plots").rmdir()
+    ctx.dir.rmdir()
 
 
 # --------------------------------------------------------------------------------------------
@@ -390,7 +452,7 @@ def run_fig5(ctx, cfg):
                  f"{p.reference_step} voxel).")
         panels.append([ref, *imgs])
         panel_titles.append(["reference"] + [
-            f"{r['method']}: cover {r['coverage']:.2f}, prec. {r['precision_tol']:.2f}, "
+            f"{r['method']}\ncover {r['coverage']:.2f} · prec. {r['precision_tol']:.2f} · "
             f"unbroken {r['unbroken']}/{r['curves']}"
             for r in res])
         labels.append(f"{which} ({p.image_size}², {p.n_slices} slices)")
@@ -431,7 +493,8 @@ def fig6_scene(p, image_size: int):
     vol = smoothed_ct(smoothing_mm=p.smoothing_mm, downsample=p.downsample)
     vol = jaxvr.datasets.textured_isosurface(vol, direction=p.texture_direction)
     tf = stripe_tf(value_domain=value_window(p.iso_hu, p.band_hu, p.value_bins),
-                   value_bins=p.value_bins, periods=p.periods, tau=p.tau, colors=(p.color_a, p.color_b))
+                   value_bins=p.value_bins, periods=p.periods, tau=p.tau,
+                   colors=(p.color_a, p.color_b))
     cam = side_camera(vol, p.view, image_size=image_size, width_factor=p.width_factor)
     return vol, tf, cam
 
@@ -472,7 +535,9 @@ def run_fig6(ctx, cfg):
                  f"({p.reference_subpixels}^2 rays per pixel, step {p.reference_step} voxel).")
         panels.append([ref] + [jaxvr.io.read_exr(ctx.dir / "images" / f"s{size}.{r['method']}"
                                                  ".exr") for r in res])
-        titles.append(["reference"] + [f"{r['method']}: RMSE {r['rmse']:.3f}" for r in res])
+        titles.append(["reference"] + [f"{r['method']}\nRMSE {r['rmse']:.3f} · HF "
+                                       f"{r['hf_energy'] / e_ref if e_ref > 0 else 0:.2f}x ref."
+                                       for r in res])
         labels.append(f"{size}²")
         ctx.add_images(f"{size}²: reference, then each method",
                        [(f"s{size}.reference", "reference")]
@@ -546,3 +611,9 @@ def run_table1(ctx, cfg):
              "median. Paper: Quadro FX 5600 GPU (Kraus 2008, Table 1)."), headline=True)
     return {"title": f"{cfg.run_name}: paper Table 1 (cost of the three methods)",
             "summary": {f"{m} s": r["median_s"][m] for m in p.methods}}
+
+
+if __name__ == "__main__":  # python -m jaxvr.runner.kinds.paper RUN_DIR OUT.png
+    import sys
+
+    docs_figure(sys.argv[1], sys.argv[2])
