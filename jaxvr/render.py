@@ -289,6 +289,7 @@ def _render_single(
         tail = jnp.broadcast_to(z1s[-1:], (pad,))
         zs, z0s, z1s = (jnp.concatenate([x, tail]) for x in (zs, z0s, z1s))
     zs_c, z0_c, z1_c = (x.reshape(n_chunks, chunk) for x in (zs, z0s, z1s))
+    zn_c = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
     n_tiles = n_ty * n_tx
     if skip_empty:
         active = _active_chunks(volume, table, camera, ts, n_ty, n_tx, jnp.min(z0_c, 1),
@@ -323,24 +324,27 @@ def _render_single(
                              eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
                              surfaceness=surfaceness, shading=shading)
 
+        # the next step's samples are taken at the end of a step and carried (a loop carry is
+        # materialised once; a sample used directly is fused into -- and recomputed in -- each
+        # of its consumers by XLA)
         def step(carry, xs):
-            acc, prev = carry
-            z, z0, z1 = xs
-            cur = sample(z)
+            acc, prev, cur = carry
+            z_next, z0, z1 = xs
             rgb, alpha = colour(prev, cur, z0, z1)
             seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
-            return (acc + (1.0 - acc[..., 3:]) * seg, cur), None
+            keep = prev if method == "post" else cur  # post needs no previous sample
+            return (acc + (1.0 - acc[..., 3:]) * seg, keep, sample(z_next)), None
 
         @jax.checkpoint
         def chunk_body(carry, xs):
-            z, z0, z1, act = xs
+            z, z_next, z0, z1, act = xs
 
             def run(c):
-                return jax.lax.scan(step, c, (z, z0, z1))[0]
+                return jax.lax.scan(step, c, (z_next, z0, z1))[0]
 
-            def skip(c):  # keep the slice buffer current for the next chunk's first segment
-                acc, prev = c
-                return acc, (prev if method == "post" else sample(z[-1]))
+            def skip(c):  # keep the slice buffers current for the next chunk
+                acc, prev, _ = c
+                return acc, (prev if method == "post" else sample(z[-1])), sample(z_next[-1])
 
             if not (skip_empty or early_termination > 0):
                 return run(carry), None
@@ -351,10 +355,11 @@ def _render_single(
 
         acc0 = jnp.zeros((*size, 4), dt)
         prev0 = sample(depths[0]) if method != "post" else jnp.zeros(
-            (*t_org.shape[:-1], volume.n_fields), dt)
+            (1, 1, volume.n_fields), dt)
 
         def scan_all(_):
-            return jax.lax.scan(chunk_body, (acc0, prev0), (zs_c, z0_c, z1_c, t_active))[0][0]
+            xs = (zs_c, zn_c, z0_c, z1_c, t_active)
+            return jax.lax.scan(chunk_body, (acc0, prev0, sample(zs[0])), xs)[0][0]
 
         if skip_empty:
             return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)

@@ -58,7 +58,7 @@ def tree_digest(d: Path) -> dict:
      "render.methods[1]: expected one of 'post', 'segment', 'frustum', got 'ray'"),
     ({"kind": "rendr"}, (),
      "kind: expected one of 'render', 'time_vs_error', 'stability', 'gradcheck', 'fit', "
-     "got 'rendr'"),
+     "'paper_fig5', 'paper_fig6', 'paper_table1', got 'rendr'"),
     # float range, and a non-numeric string for a float
     ({"kind": "stability", "stability": {"eps": [1e-3, 2.0]}}, (),
      "stability.eps[1]: expected float >= 0 and <= 1, got 2.0"),
@@ -76,7 +76,7 @@ def tree_digest(d: Path) -> dict:
      "size, tf_resolution); did you mean 'name'?"),
     # missing kind
     ({"name": "x"}, (), "kind: missing required key (one of render, time_vs_error, stability, "
-                        "gradcheck, fit)"),
+                        "gradcheck, fit, paper_fig5, paper_fig6, paper_table1)"),
     # the section of another kind
     ({"kind": "render", "gradcheck": {"directions": 2}}, (),
      "gradcheck: section for kind 'gradcheck', but kind is 'render'"),
@@ -322,6 +322,21 @@ def test_time_vs_error_tiny(tmp_path):
     assert len(_metrics_table(d, "all_variants")["rows"]) == 2 * len(expected)
     notes = runner.read_json(d / "metrics.json")["notes"]
     assert vtk or any(n.startswith("peer vtk_gpu skipped") for n in notes)
+
+
+def test_time_vs_error_object_slicing_rows(tmp_path):
+    """`slicings: [view, object]` adds one family per oversampling factor, each measured."""
+    cfg = parse_config({"kind": "time_vs_error", "time_vs_error": {
+        "scenes": [{"name": "marschner_lobb", "size": 8, "image_size": 8, "tf_resolution": 8}],
+        "methods": ["segment"], "formulas": ["kraus"], "n_slices": [4, 8],
+        "tf_resolutions": [8], "reference_subpixels": 1, "peers": [],
+        "slicings": ["view", "object"], "oversample": [1, 2],
+        "error_levels": [1.0], "repeats": 1}})
+    d = runner.run(cfg, tmp_path, progress=False)
+    rows = _metrics_table(d, "marschner_lobb.time_to_error")["rows"]
+    assert [r[0] for r in rows] == ["segment kraus", "segment kraus [object m1]",
+                                    "segment kraus [object m2]"]
+    assert all(r[1] < 0.2 and r[2] > 0 for r in rows), rows
 
 
 @pytest.mark.parametrize("methods, formulas, expected", [

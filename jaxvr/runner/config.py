@@ -56,6 +56,7 @@ __all__ = [
 METHODS = ("post", "segment", "frustum")
 FORMULAS = ("kraus", "engel", "exact")
 LOOKUPS = ("linear", "nearest")
+SLICINGS = ("view", "object")
 SCENES = ("default", "marschner_lobb", "two_field", "ct_head")
 # "vtk" is shorthand for both VTK mappers, vtk_fixed_point and vtk_gpu
 PEERS = ("plain_jax", "volpack", "vtk", "vtk_fixed_point", "vtk_gpu")
@@ -130,6 +131,11 @@ class TimeVsErrorConfig:
                                 doc="vtk = vtk_fixed_point and vtk_gpu")
     error_levels: tuple[float, ...] = _f((0.03, 0.01, 0.003), gt=0.0, nonempty=True)
     repeats: int = _f(3, ge=1)
+    slicings: tuple[str, ...] = _f(("view",), choices=SLICINGS, nonempty=True,
+                                   doc="view-aligned slices and/or object-aligned (shear-warp, "
+                                       "orthographic cameras)")
+    oversample: tuple[int, ...] = _f((1,), ge=1, le=8, nonempty=True,
+                                     doc="intermediate-image pixels per voxel (object slicing)")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ For each scene: the float64 reference (`render_reference`, the TF tabulated at t
 available peer x TF resolution x slice count, each one unit: its image, RMSE / max abs / PSNR
 against the reference, and its time (median of `repeats` calls after the first, each waited
 for with `block_until_ready`; compile time = first call minus that, reported apart).
-Methods use the scene's TF box-averaged to `tf_resolutions` bins per axis.
+Methods use the scene's TF box-averaged to `tf_resolutions` bins per axis, with view-aligned
+and/or object-aligned (shear-warp, `slicings`, `oversample`) slices.
 
 Outputs per scene: a Pareto plot (run time vs RMSE, log-log), the table of the time to reach
 RMSE <= E for each method and peer with ratios to the plain JAX marcher and to the fastest, and
@@ -71,7 +72,8 @@ def family(r) -> str:
         return r["peer"]
     f = "" if r["formula"] == "-" else f" {r['formula']}"
     lk = "" if r["lookup"] == "linear" else f" {r['lookup']}"
-    return f"{r['method']}{f}{lk}"
+    sl = "" if r.get("slicing", "view") == "view" else f" [{r['slicing']}]"
+    return f"{r['method']}{f}{lk}{sl}"
 
 
 def run(ctx, cfg):
@@ -120,11 +122,19 @@ def _scene(ctx, t, key, scene, peers):
     for res in t.tf_resolutions:
         tf = scene.tf_box_mean(res)
         table = jaxvr.integral_table(tf)
+        slicings = [("view", 1)] if "view" in t.slicings else []
+        if "object" in t.slicings:
+            if scene.camera.projection != "orthographic":
+                ctx.note(f"object slicing skipped on {key}: it needs an orthographic camera")
+            else:
+                slicings += [("object", m) for m in t.oversample]
         for (m, f, lk) in valid_combos(t.methods, t.formulas, t.lookups):
-            for n in t.n_slices:
-                uid = f"{key}.{m}.{'none' if f == '-' else f}.{lk}.r{res}.s{n}"
-                items.append((uid, _method_unit(scene, table, ref, t.repeats, m, f, lk, res, n,
-                                                key, uid)))
+            for sl, os_ in slicings:
+                for n in t.n_slices:
+                    tag = "" if sl == "view" else f".object{os_}"
+                    uid = f"{key}.{m}.{'none' if f == '-' else f}.{lk}{tag}.r{res}.s{n}"
+                    items.append((uid, _method_unit(scene, table, ref, t.repeats, m, f, lk, res,
+                                                    n, key, uid, sl, os_)))
         for name, mod in peers.items():
             why = mod.unavailable(scene.ndim) if hasattr(mod, "unavailable") else None
             if why:
@@ -145,13 +155,17 @@ def _scene(ctx, t, key, scene, peers):
     return rows
 
 
-def _method_unit(scene, table, ref, repeats, m, f, lk, res, n, key, uid):
+def _method_unit(scene, table, ref, repeats, m, f, lk, res, n, key, uid, slicing="view",
+                 oversample=1):
     def unit():
         kw = {} if m == "post" else {"formula": f}
+        if slicing == "object":
+            kw.update(slicing="object", oversample=oversample)
         img, tm = timed(lambda: jaxvr.render(scene.volume, table, scene.camera, method=m,
                                              n_slices=n, lookup=lk, **kw), repeats)
         img = np.asarray(img)
         return {"scene": key, "method": m, "formula": f, "lookup": lk, "peer": None,
+                "slicing": slicing if slicing == "view" else f"object m{oversample}",
                 "tf_resolution": res, "n_slices": n, **errors(img, ref), **tm, "image": uid,
                 "_images": {uid: img}}
     return unit
