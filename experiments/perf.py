@@ -2,7 +2,8 @@
 
 1. Paper Table 1: 300 slices at 512^2, the three methods, a 2-D TF over (value, gradient
    magnitude) on the CT head (the default scene if the CT is not installed): run time per frame
-   (best of `--repeats`), compile time apart, and ratios to the single-sample method.
+   (best of `--repeats`), compile time apart, and ratios to the single-sample method; with
+   view-aligned slices (the paper's) and object-aligned ones (`slicing="object"`).
 2. Skipping: the CT head with a bone-only and a skin + bone 1-D TF, frustum, 256^2, 192 slices:
    plain (one tile, no skipping) vs empty-space skipping vs skipping + early termination 1e-3,
    with the max abs image difference.
@@ -71,13 +72,18 @@ def table1(res, n_slices, repeats, lines):
               "| paper (Quadro FX 5600) |",
               "|---|---|---|---|---|"]
     paper = {"post": "0.019 s (1)", "segment": "0.066 s (3.5)", "frustum": "0.092 s (4.8)"}
-    times = {}
-    for m in ("post", "segment", "frustum"):
-        f = jax.jit(lambda vol, tf, m=m: jaxvr.render(vol, tf, cam, method=m, n_slices=n_slices))
-        run, comp = best_time(lambda f=f: f(vol, tf), repeats)
-        times[m] = run
-        lines.append(f"| {m} | {run:.3f} | {comp:.1f} | {run / times['post']:.2f} | {paper[m]} |")
-        print(lines[-1], flush=True)
+    # view-aligned slices (the paper's), then object-aligned ones (shear-warp, 2 intermediate
+    # pixels per voxel), each method's ratio taken to post with the same slicing
+    for tag, kw in (("", {}), (" [object m2]", {"slicing": "object", "oversample": 2})):
+        times = {}
+        for m in ("post", "segment", "frustum"):
+            f = jax.jit(lambda vol, tf, m=m, kw=kw: jaxvr.render(vol, tf, cam, method=m,
+                                                                 n_slices=n_slices, **kw))
+            run, comp = best_time(lambda f=f: f(vol, tf), repeats)
+            times[m] = run
+            lines.append(f"| {m}{tag} | {run:.3f} | {comp:.1f} | {run / times['post']:.2f} | "
+                         f"{paper[m]} |")
+            print(lines[-1], flush=True)
     lines.append("")
     return vol, tf, cam
 
