@@ -60,9 +60,14 @@ def test_axis_aligned_layers_match_the_closed_form():
 
 
 # measured: RMSE vs the reference 0.0005-0.003 for both slicings on these views (20^3, 24^2)
-@pytest.mark.parametrize("direction", [(1, 0.3, 0.2), (-1, 0.4, -0.3), (0.2, 1, 0.5),
-                                       (0.3, -1, 0.1), (0.4, 0.2, 1), (-0.1, 0.5, -1)])
-@pytest.mark.parametrize("method", METHODS)
+DIRECTIONS = [(1, 0.3, 0.2), (-1, 0.4, -0.3), (0.2, 1, 0.5), (0.3, -1, 0.1), (0.4, 0.2, 1),
+              (-0.1, 0.5, -1)]
+# each axis and sign once with one method by default; every method on every one under -m slow
+AXIS_CASES = [pytest.param(d, METHODS[j], marks=() if j == i % 3 else pytest.mark.slow)
+              for i, d in enumerate(DIRECTIONS) for j in range(3)]
+
+
+@pytest.mark.parametrize("direction, method", AXIS_CASES)
 def test_every_principal_axis_matches_the_reference(ml, direction, method):
     """Both signs of all three principal axes: object slicing is as close to the float64
     reference as view-aligned slicing at one slice per voxel (within 1.5x + 1e-3)."""
