@@ -324,42 +324,14 @@ def _render_single(
                              eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
                              surfaceness=surfaceness, shading=shading)
 
-        # the next step's samples are taken at the end of a step and carried (a loop carry is
-        # materialised once; a sample used directly is fused into -- and recomputed in -- each
-        # of its consumers by XLA)
-        def step(carry, xs):
-            acc, prev, cur = carry
-            z_next, z0, z1 = xs
-            rgb, alpha = colour(prev, cur, z0, z1)
-            seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
-            keep = prev if method == "post" else cur  # post needs no previous sample
-            return (acc + (1.0 - acc[..., 3:]) * seg, keep, sample(z_next)), None
-
-        @jax.checkpoint
-        def chunk_body(carry, xs):
-            z, z_next, z0, z1, act = xs
-
-            def run(c):
-                return jax.lax.scan(step, c, (z_next, z0, z1))[0]
-
-            def skip(c):  # keep the slice buffers current for the next chunk
-                acc, prev, _ = c
-                return acc, (prev if method == "post" else sample(z[-1])), sample(z_next[-1])
-
-            if not (skip_empty or early_termination > 0):
-                return run(carry), None
-            go = act
-            if early_termination > 0:
-                go = go & (jnp.min(carry[0][..., 3]) < 1.0 - early_termination)
-            return jax.lax.cond(go, run, skip, carry), None
-
         acc0 = jnp.zeros((*size, 4), dt)
         prev0 = sample(depths[0]) if method != "post" else jnp.zeros(
             (1, 1, volume.n_fields), dt)
 
         def scan_all(_):
-            xs = (zs_c, zn_c, z0_c, z1_c, t_active)
-            return jax.lax.scan(chunk_body, (acc0, prev0, sample(zs[0])), xs)[0][0]
+            return _march(sample, colour, acc0, prev0, (zs_c, zn_c, z0_c, z1_c, t_active),
+                          method=method, skip_empty=skip_empty,
+                          early_termination=early_termination)
 
         if skip_empty:
             return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)
@@ -374,6 +346,53 @@ def _render_single(
         out = jax.lax.map(render_tile, tiled)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
     return img[:h, :w]
+
+
+def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termination,
+           counted=None):
+    """Front-to-back compositing over chunks of slices, shared by both slicings; returns the
+    accumulated premultiplied RGBA, the shape of `acc0` `(..., 4)`.
+
+    `xs = (z, z_next, z0, z1, active)`, each `(C, K)` (chunks x steps) but `active` `(C,)`:
+    step `(c, k)` samples at `z`, composites the slab `[z0, z1]` by `colour(prev, cur, z0, z1)
+    -> (rgb, alpha)`, and takes the next step's samples at `z_next`. The next samples are
+    carried (a loop carry is materialised once; a sample used directly is an elementwise
+    producer that XLA fuses into -- and recomputes in -- each of its consumers: 8x for post).
+    Each chunk runs under `jax.checkpoint`; with `skip_empty` a chunk whose `active` is False
+    only keeps the sample buffers current, and with `early_termination = t` a chunk is skipped
+    once every pixel (of `counted`, a bool mask like `acc0[..., 0]`; default all) has opacity
+    >= 1 - t. `prev0` is the first slab's front sample (post: a placeholder)."""
+    def step(carry, x):
+        acc, prev, cur = carry
+        z_next, z0, z1 = x
+        rgb, alpha = colour(prev, cur, z0, z1)
+        seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
+        keep = prev if method == "post" else cur  # post needs no previous sample
+        return (acc + (1.0 - acc[..., 3:]) * seg, keep, sample(z_next)), None
+
+    @jax.checkpoint
+    def chunk_body(carry, x):
+        z, z_next, z0, z1, act = x
+
+        def run(c):
+            return jax.lax.scan(step, c, (z_next, z0, z1))[0]
+
+        def skip(c):  # keep the sample buffers current for the next chunk
+            acc, prev, _ = c
+            return acc, (prev if method == "post" else sample(z[-1])), sample(z_next[-1])
+
+        if not (skip_empty or early_termination > 0):
+            return run(carry), None
+        go = act
+        if early_termination > 0:
+            opacity = carry[0][..., 3]
+            if counted is not None:
+                opacity = jnp.where(counted, opacity, 1.0)
+            go = go & (jnp.min(opacity) < 1.0 - early_termination)
+        return jax.lax.cond(go, run, skip, carry), None
+
+    first = sample(xs[0][0, 0])
+    return jax.lax.scan(chunk_body, (acc0, prev0, first), xs)[0][0]
 
 
 def _box_of(samples):

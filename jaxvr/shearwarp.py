@@ -145,7 +145,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     """One orthographic camera looking along principal axis `layout[0]`: RGBA `(H, W, 4)`.
     `nonempty_k` `(B, 2)`: slice-coordinate ranges of the non-empty bricks along that axis
     (rows of `+inf, -inf` for empty ones)."""
-    from .render import _classify
+    from .render import _classify, _march
 
     a, n_s, nu, nv, m = layout
     i_ax, j_ax = _INPLANE[a]
@@ -205,46 +205,19 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
         return _sample_slice(vol_t, k, u0 - half + k * s_i, w0 - half + k * s_j, n_i, n_j,
                              m)[: nu + (1 if corners else 0), : nv + (1 if corners else 0)]
 
-    # The sample of the *next* step is taken at the end of each step and carried: a loop carry
-    # is materialised once, whereas a sample used directly is an elementwise producer that XLA
-    # fuses into (and recomputes in) each of its consumers -- measured 2.7x slower for post.
     zs_next = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
 
-    def step_fn(carry, xs):
-        acc, prev, cur = carry
-        k_next, k0, k1 = xs
+    def colour(prev, cur, k0, k1):
         d = jnp.maximum(jnp.minimum(k1, kb) - jnp.maximum(k0, ka), 0.0) * unit
-        rgb, alpha = _classify(table, prev, cur, d, None, method=method, formula=formula,
-                               eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
-                               surfaceness=None, shading=None)
-        seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
-        keep = prev if method == "post" else cur  # post needs no previous sample
-        return (acc + (1.0 - acc[..., 3:]) * seg, keep, sample(k_next)), None
-
-    @jax.checkpoint
-    def chunk_body(carry, xs):
-        k, k_next, k0, k1, act = xs
-
-        def run(c):
-            return jax.lax.scan(step_fn, c, (k_next, k0, k1))[0]
-
-        def skip(c):  # keep the slice buffers current for the next chunk
-            acc, prev, _ = c
-            return acc, (prev if method == "post" else sample(k[-1])), sample(k_next[-1])
-
-        if not (skip_empty or early_termination > 0):
-            return run(carry), None
-        go = act
-        if early_termination > 0:
-            opaque = jnp.where(hit, carry[0][..., 3], 1.0)
-            go = go & (jnp.min(opaque) < 1.0 - early_termination)
-        return jax.lax.cond(go, run, skip, carry), None
+        return _classify(table, prev, cur, d, None, method=method, formula=formula, eps=eps,
+                         eps_abs=eps_abs, lookup=lookup, min_texel=min_texel, surfaceness=None,
+                         shading=None)
 
     acc0 = jnp.zeros((nu, nv, 4), dt)
-    first = sample(zs[0])
     prev0 = sample(kpos[0]) if method != "post" else jnp.zeros((1, 1, volume.n_fields), dt)
-    xs = (zs_c, zs_next, lo_c, hi_c, active)
-    inter = jax.lax.scan(chunk_body, (acc0, prev0, first), xs)[0][0]
+    inter = _march(sample, colour, acc0, prev0, (zs_c, zs_next, lo_c, hi_c, active),
+                   method=method, skip_empty=skip_empty, early_termination=early_termination,
+                   counted=hit)
 
     # warp: each output pixel's ray meets slice k = 0 at intermediate coordinates (U, V)
     o, _ = camera.rays(corners=False)
