@@ -335,14 +335,17 @@ def test_interrupt_keeps_the_best_and_a_checkpoint(problem, tmp_path):
 # examples: each `examples/*.py --small` runs (in parallel subprocesses)
 
 EXAMPLES = sorted(f for f in os.listdir(os.path.join(ROOT, "examples")) if f.endswith(".py"))
+SLOW_EXAMPLES = {"fit_2d_ct_head.py"}  # 45 s even with --small: under -m slow
 
 
 @pytest.fixture(scope="module")
-def example_runs(tmp_path_factory):
+def example_runs(tmp_path_factory, request):
     out = tmp_path_factory.mktemp("examples")
     env = dict(os.environ)
     procs = {}
-    for name in EXAMPLES:
+    selected = {item.callspec.params["name"] for item in request.session.items
+                if getattr(item, "originalname", None) == "test_example_runs_small"}
+    for name in sorted(selected):
         procs[name] = subprocess.Popen(
             [sys.executable, os.path.join(ROOT, "examples", name), "--small", "--out",
              os.fspath(out / name[:-3])], cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -358,7 +361,8 @@ def example_runs(tmp_path_factory):
     return runs
 
 
-@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_EXAMPLES
+                                  else n for n in EXAMPLES])
 def test_example_runs_small(example_runs, name):
     rc, text, out = example_runs[name]
     assert rc == 0, text

@@ -353,6 +353,7 @@ def test_stack_cameras_requires_one_image_size():
 # 2-D TFs, surfaceness, shading, real data
 
 
+@pytest.mark.slow  # 22 s; the thin-curve coverage test below renders the same scene by default
 def test_methods_converge_on_two_field_scene_with_2d_tf():
     """All three methods approach the reference as slices are added (2-D TF, smooth Gaussian
     mixture over (r, z)); frustum against the area-averaged reference, the others against the
@@ -501,7 +502,8 @@ def test_early_termination_error_is_bounded_by_its_threshold():
     assert diffs[0] > 0  # it did terminate early somewhere
 
 
-@pytest.mark.parametrize("method", ["post", "frustum"])  # segment shares frustum's box means
+# segment shares frustum's box means; post (15 s) under -m slow
+@pytest.mark.parametrize("method", [pytest.param("post", marks=pytest.mark.slow), "frustum"])
 def test_3d_tf_constant_along_the_third_field_equals_the_2d_render(method):
     vol2 = datasets.default_scene(n=12)
     third = jnp.asarray(np.random.default_rng(3).uniform(0, 1, vol2.shape), jnp.float32)

@@ -103,11 +103,11 @@ def test_traced_camera_uses_the_runtime_axis_and_matches_the_concrete_call(ml):
     """Under jit the principal axis is chosen at run time (lax.switch over all three): the
     result equals the concrete-camera render."""
     tf = ramp_tf(ml)
+    traced = jax.jit(lambda c: render(ml, tf, c, method="frustum", slicing="object"))
     for direction in [(1, 0.3, 0.2), (0.1, -1, 0.3), (0.3, 0.2, -1)]:
         cam = camera(ml, direction)
         a = render(ml, tf, cam, method="frustum", slicing="object")
-        b = jax.jit(lambda c: render(ml, tf, c, method="frustum", slicing="object"))(cam)
-        assert_close(b, a, atol=1e-12)
+        assert_close(traced(cam), a, atol=1e-12)
 
 
 def test_batched_cameras_equal_a_loop(ml):
