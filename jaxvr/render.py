@@ -98,6 +98,29 @@ def slice_depths(
     return depths
 
 
+def resolve_depths(volume: Volume, camera: Camera, *, n_slices=None, slice_distance=None,
+                   depths=None) -> Float[Array, "*n S"]:
+    """The view-aligned slice depths `render` uses: `(S,)` for one camera, `(N, S)` for a
+    batched one. From `n_slices` or `slice_distance` (`slice_depths`; neither given: one slice
+    per smallest voxel spacing), or explicit `depths` `(S,)`, S >= 2 (shared by every view).
+    Raises `ValueError` when both kinds are given or `depths` has the wrong shape."""
+    batched = camera.eye.ndim == 2
+    if depths is None:
+        if n_slices is None and slice_distance is None:
+            slice_distance = float(min(volume.spacing))
+        one = lambda c: slice_depths(volume, c, n_slices=n_slices,  # noqa: E731
+                                     slice_distance=slice_distance)
+        return jax.vmap(one)(camera) if batched else one(camera)
+    if n_slices is not None or slice_distance is not None:
+        raise ValueError("give depths or n_slices/slice_distance, not both")
+    depths = jnp.asarray(depths)
+    if depths.ndim != 1 or depths.shape[0] < 2:
+        raise ValueError(f"depths must have shape (S,) with S >= 2, got {depths.shape}")
+    if batched:
+        depths = jnp.broadcast_to(depths, (camera.eye.shape[0], depths.shape[0]))
+    return depths
+
+
 def _ray_box(origin, direction, lo, hi):
     """Slab test: depth interval `[t_in, t_out]` `(h, w)` of rays `origin + t direction` inside
     the axis-aligned box `[lo, hi]` (`t_in >= t_out` where the ray misses)."""
@@ -577,23 +600,9 @@ def render(
             depths = jnp.broadcast_to(depths, (camera.eye.shape[0], 2))
         if not 0.0 <= float(early_termination) < 1.0:
             raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
-    elif depths is None:
-        if n_slices is None and slice_distance is None:
-            slice_distance = float(min(volume.spacing))
-        if camera.eye.ndim == 2:
-            depths = jax.vmap(lambda c: slice_depths(volume, c, n_slices=n_slices,
-                                                     slice_distance=slice_distance))(camera)
-        else:
-            depths = slice_depths(volume, camera, n_slices=n_slices,
-                                  slice_distance=slice_distance)
     else:
-        if n_slices is not None or slice_distance is not None:
-            raise ValueError("give depths or n_slices/slice_distance, not both")
-        depths = jnp.asarray(depths)
-        if depths.ndim != 1 or depths.shape[0] < 2:
-            raise ValueError(f"depths must have shape (S,) with S >= 2, got {depths.shape}")
-        if camera.eye.ndim == 2:
-            depths = jnp.broadcast_to(depths, (camera.eye.shape[0], depths.shape[0]))
+        depths = resolve_depths(volume, camera, n_slices=n_slices,
+                                slice_distance=slice_distance, depths=depths)
     if background is not None:
         bg = np.asarray(background, np.float64) if not isinstance(background, jax.Array) \
             else background

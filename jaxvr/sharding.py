@@ -16,10 +16,11 @@ or option of `render` works here unchanged. Two splits:
   past `H x W` is rendered and cropped): orthographic, the eye moves by the tile centre's
   image-plane offset `(u_c right + v_c up)`; perspective, the same offset is added to the
   (then non-unit) `forward` vector, so `direction = forward + u right + v up` is unchanged per
-  pixel. Every tile uses the slice depths of its full view (computed here with `slice_depths`
-  and passed as `depths`), so all tiles of a view sample the same slices. The frustum method
-  recomputes the corner samples on tile edges; pixels do not interact, so the image is the
-  full render up to float rounding of the shifted ray origins (about 1 ulp of a coordinate).
+  pixel. Every tile uses the slice depths of its full view (computed here with
+  `render.resolve_depths` and passed as `depths`), so all tiles of a view sample the same
+  slices. The frustum method recomputes the corner samples on tile edges; pixels do not
+  interact, so the image is the full render up to float rounding of the shifted ray origins
+  (about 1 ulp of a coordinate).
   Perspective tiles render with `skip_empty=False` (the off-centre projection is not what the
   skipping's brick projection models; skipping never changes the image, only the time).
   `early_termination > 0` decides per tile, so there the tiled image is within the same bound
@@ -66,7 +67,7 @@ import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 from .camera import Camera
-from .render import render, slice_depths
+from .render import render, resolve_depths
 from .volume import Volume
 
 AXIS = "devices"
@@ -339,18 +340,8 @@ def render_sharded(
     n_slices = kw.pop("n_slices", None)
     slice_distance = kw.pop("slice_distance", None)
     depths = kw.pop("depths", None)
-    if depths is None:
-        if n_slices is None and slice_distance is None:
-            slice_distance = float(min(volume.spacing))  # render's default
-        view_depths = jax.vmap(lambda c: slice_depths(volume, c, n_slices=n_slices,
-                                                      slice_distance=slice_distance))(cams)
-    else:
-        if n_slices is not None or slice_distance is not None:
-            raise ValueError("give depths or n_slices/slice_distance, not both")
-        depths = jnp.asarray(depths)
-        if depths.ndim != 1 or depths.shape[0] < 2:
-            raise ValueError(f"depths must have shape (S,) with S >= 2, got {depths.shape}")
-        view_depths = jnp.broadcast_to(depths, (n, depths.shape[0]))
+    view_depths = resolve_depths(volume, cams, n_slices=n_slices,
+                                 slice_distance=slice_distance, depths=depths)  # (n, S)
     if grid is None:
         grid = _choose_grid(d // math.gcd(n, d), h, w)
     gy, gx = grid

@@ -244,24 +244,29 @@ def _bilinear_zero(img, u, w):
     return out
 
 
-def nonempty_slices(volume: Volume, table, axis: int, dtype):
-    """Slice-coordinate ranges `(B, 2)` along world axis `axis` of the bricks whose TF mass is
-    not zero (empty bricks get `(+inf, -inf)`), from `render._nonempty_bricks`."""
+def nonempty_slices(volume: Volume, table, dtype):
+    """Slice-coordinate ranges `(B, 2)` of the bricks whose TF mass is not zero (empty bricks
+    get `(+inf, -inf)`) along each world axis: a dict axis -> ranges. The bricks are classified
+    once (`render._nonempty_bricks`), for every axis."""
     from .render import _nonempty_bricks
 
     nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype)
-    o, s = volume.origin[axis], volume.spacing[axis]
-    lo = (jnp.asarray(box_lo[:, axis], dtype) - o) / s
-    hi = (jnp.asarray(box_hi[:, axis], dtype) - o) / s
-    return jnp.stack([jnp.where(nonempty, lo, jnp.inf), jnp.where(nonempty, hi, -jnp.inf)], -1)
+    out = {}
+    for axis in range(3):
+        o, s = volume.origin[axis], volume.spacing[axis]
+        lo = (jnp.asarray(box_lo[:, axis], dtype) - o) / s
+        hi = (jnp.asarray(box_hi[:, axis], dtype) - o) / s
+        out[axis] = jnp.stack([jnp.where(nonempty, lo, jnp.inf),
+                               jnp.where(nonempty, hi, -jnp.inf)], -1)
+    return out
 
 
 def render_object(volume, table, camera, layouts, **static):
     """Object-aligned rendering of one orthographic camera: RGBA `(H, W, 4)`. With several
     principal-axis `layouts` the axis is chosen at run time (`lax.switch`)."""
     dt = volume.dtype
-    ranges = {lay[0]: nonempty_slices(volume, table, lay[0], dt) if static["skip_empty"]
-              else jnp.zeros((1, 2), dt) for lay in layouts}
+    ranges = nonempty_slices(volume, table, dt) if static["skip_empty"] else \
+        {a: jnp.zeros((1, 2), dt) for a in range(3)}
     branches = [
         (lambda cam, lay=lay: _render_axis(volume, table, cam, lay, ranges[lay[0]], **static))
         for lay in layouts
