@@ -28,6 +28,7 @@ import itertools
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .tf._base import AbstractTF, TFTable
@@ -64,12 +65,26 @@ class IntegralTable(eqx.Module):
     the others, channel last. `prefix[0]` is the TF table itself, `prefix[2^F - 1]` the full
     summed-area table. `tau_scale` is the table's largest `tau` (1 where the table is all zero),
     the scale that `eps` is relative to. `domain` and `shape` are static.
+
+    `constant_colour` (static): every bin with `tau > 0` has the same colour, so `tau*c = tau *
+    colour()` and the renderer looks up the extinction channel alone (a quarter of the table
+    reads). `integral_table` sets it from concrete values only, never under a trace: a TF whose
+    parameters are traced (`grad`, `jit` over the TF, fitting) keeps the general path.
     """
 
     prefix: tuple[Float[Array, "..."], ...]
     tau_scale: Float[Array, ""]
     domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
     shape: tuple[int, ...] = eqx.field(static=True)
+    constant_colour: bool = eqx.field(static=True, default=False)
+
+    def colour(self) -> Float[Array, "3"]:
+        """The colour `(3,)` of the bin with the largest `tau` (`tau*c / tau` there; 0 for an
+        all-zero table): the TF's colour when `constant_colour` is set."""
+        flat = self.table.reshape(-1, 4)
+        row = flat[jnp.argmax(flat[:, 0])]
+        tau = row[0]
+        return jnp.where(tau > 0, row[1:] / jnp.where(tau > 0, tau, jnp.ones_like(tau)), 0.0)
 
     @property
     def ndim(self) -> int:
@@ -118,7 +133,23 @@ def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
         prefix.append(out)
     tmax = jax.lax.stop_gradient(jnp.max(t.tau))
     scale = jnp.where(tmax > 0, tmax, jnp.ones_like(tmax))
-    return IntegralTable(tuple(prefix), scale, t.domain, t.shape)
+    return IntegralTable(tuple(prefix), scale, t.domain, t.shape,
+                         constant_colour=_has_constant_colour(t.tau, t.tau_c))
+
+
+def _has_constant_colour(tau, tau_c, rtol: float = 1e-6) -> bool:
+    """Whether concrete `tau` `(*bins)` and `tau_c` `(*bins, 3)` have one colour wherever
+    `tau > 0`: `|tau*c - tau * c_0| <= rtol * max(tau*c)` with `c_0` the colour of the densest
+    bin. False for traced values (the answer must be known at trace time)."""
+    if isinstance(tau, jax.core.Tracer) or isinstance(tau_c, jax.core.Tracer):
+        return False
+    tau, tau_c = np.asarray(tau, np.float64), np.asarray(tau_c, np.float64)
+    if not np.any(tau > 0):
+        return True
+    i = np.unravel_index(np.argmax(tau), tau.shape)
+    c0 = tau_c[i] / tau[i]
+    err = np.max(np.abs(tau_c - tau[..., None] * c0))
+    return bool(err <= rtol * max(float(np.max(np.abs(tau_c))), 1e-300))
 
 
 def _as_table(tf) -> IntegralTable:
@@ -128,6 +159,20 @@ def _as_table(tf) -> IntegralTable:
 def _gather(arr: Array, idx: list) -> Array:
     """`arr[idx_1, ..., idx_F, :]` for integer index arrays of one broadcast shape."""
     return arr[tuple(idx)]
+
+
+def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
+    """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays (one gather per channel):
+    the renderer keeps channels apart, since XLA on CPU computes a channel-last `(..., 4)` array
+    and its broadcasts several times slower than four separate planes."""
+    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
+
+
+def _axpy(out, w, planes):
+    """`out + w * planes`, channel by channel (`out` may be 0.0)."""
+    if isinstance(out, float):
+        return tuple(w * p for p in planes)
+    return tuple(o + w * p for o, p in zip(out, planes, strict=True))
 
 
 def _multilinear(sat: Array, u: Float[Array, "*b F"]) -> Float[Array, "*b C"]:
@@ -156,7 +201,8 @@ def _inclusion_exclusion(corner_value, lo, hi, f: int):
     out = 0.0
     for corner in itertools.product((0, 1), repeat=f):
         sign = (-1) ** (f - sum(corner))
-        out = out + sign * corner_value([hi[a] if c else lo[a] for a, c in enumerate(corner)])
+        v = corner_value([hi[a] if c else lo[a] for a, c in enumerate(corner)])
+        out = _axpy(out, float(sign), v) if isinstance(v, tuple) else out + sign * v
     return out
 
 
@@ -230,31 +276,48 @@ def box_mean(
     `s_lo <= s_hi` is not required: each axis is sorted first.
     """
     table, u1, u2 = _box_in_bins(tf, s_lo, s_hi, lookup)
-    ulo, uhi = jnp.minimum(u1, u2), jnp.maximum(u1, u2)
-    if lookup == "nearest":
-        return _box_mean_nearest(table, ulo, uhi, min_texel)
-    return _box_mean_linear(table, ulo, uhi)
-
-
-def _box_mean_nearest(table: IntegralTable, ulo, uhi, min_texel: bool):
     f = table.ndim
-    r = _per_field(table.shape, ulo)
-    lo, hi = _snap(table, ulo), _snap(table, uhi)
+    return jnp.stack(box_mean_planes(table, [u1[..., a] for a in range(f)],
+                                     [u2[..., a] for a in range(f)], lookup=lookup,
+                                     min_texel=min_texel), axis=-1)
+
+
+def box_mean_planes(table: IntegralTable, u1: list, u2: list, *, lookup: str = "linear",
+                    min_texel: bool = True, channels: int = 4) -> tuple[Array, ...]:
+    """`box_mean` on bin coordinates, one array per field in and per channel out: box corners
+    `u1`, `u2` (lists of F arrays `(...)`, in either order per axis) -> `(mean tau, mean tau*c_r,
+    mean tau*c_g, mean tau*c_b)`, four arrays `(...)`, or the first `channels` of them (1: the
+    extinction alone). The renderer's form (no channel axis)."""
+    ulo = [jnp.minimum(a, b) for a, b in zip(u1, u2, strict=True)]
+    uhi = [jnp.maximum(a, b) for a, b in zip(u1, u2, strict=True)]
+    if lookup == "nearest":
+        return _box_mean_nearest(table, ulo, uhi, min_texel, channels)
+    return _box_mean_linear(table, ulo, uhi, channels)
+
+
+def _box_mean_nearest(table: IntegralTable, ulo: list, uhi: list, min_texel: bool,
+                      channels: int = 4):
+    f = table.ndim
+    lo = [jnp.round(jnp.clip(x, 0, r)) for x, r in zip(ulo, table.shape, strict=True)]
+    hi = [jnp.round(jnp.clip(x, 0, r)) for x, r in zip(uhi, table.shape, strict=True)]
     if min_texel:
-        lo = jnp.minimum(lo, r - 1)
-        hi = jnp.maximum(hi, lo + 1)
-        vol = jnp.prod(hi - lo, axis=-1)
+        lo = [jnp.minimum(x, r - 1) for x, r in zip(lo, table.shape, strict=True)]
+        hi = [jnp.maximum(h, x + 1) for h, x in zip(hi, lo, strict=True)]
+        widths = [h - x for h, x in zip(hi, lo, strict=True)]
     else:
-        vol = jnp.prod(jnp.clip(uhi, 0, r) - jnp.clip(ulo, 0, r), axis=-1)
+        widths = [jnp.clip(h, 0, r) - jnp.clip(x, 0, r)
+                  for x, h, r in zip(ulo, uhi, table.shape, strict=True)]
+    vol = widths[0]
+    for w in widths[1:]:
+        vol = vol * w
 
     def corner(c):
-        return _gather(table.sat, [x.astype(jnp.int32) for x in c])
+        return _gather_planes(table.sat[..., :channels], [x.astype(jnp.int32) for x in c])
 
-    total = _inclusion_exclusion(corner, [lo[..., a] for a in range(f)],
-                                 [hi[..., a] for a in range(f)], f)
+    total = _inclusion_exclusion(corner, lo, hi, f)
     zero = vol == 0
-    vol_safe = jnp.where(zero, jnp.ones_like(vol), vol)
-    return jnp.where(zero[..., None], jnp.zeros_like(total), total / vol_safe[..., None])
+    inv = jnp.where(zero, jnp.zeros_like(vol), 1.0 / jnp.where(zero, jnp.ones_like(vol), vol))
+    return tuple(t * inv for t in total)
 
 
 def _axis_pieces(ulo, uhi, r: int):
@@ -282,17 +345,17 @@ def _axis_pieces(ulo, uhi, r: int):
     return ints, (m_first, m_mid, m_last)
 
 
-def _box_mean_linear(table: IntegralTable, ulo, uhi):
+def _box_mean_linear(table: IntegralTable, ulo: list, uhi: list, channels: int = 4):
     f = table.ndim
     idx, weights = [], []
     for a in range(f):
-        ints, ws = _axis_pieces(ulo[..., a], uhi[..., a], table.shape[a])
+        ints, ws = _axis_pieces(ulo[a], uhi[a], table.shape[a])
         idx.append(ints)
         weights.append(ws)
     out = 0.0
     for pieces in itertools.product((0, 1, 2), repeat=f):
         mask = sum(1 << a for a, p in enumerate(pieces) if p == 1)
-        arr = table.prefix[mask]
+        arr = table.prefix[mask][..., :channels]
         w = 1.0
         for a, p in enumerate(pieces):
             w = w * weights[a][p]
@@ -311,8 +374,8 @@ def _box_mean_linear(table: IntegralTable, ulo, uhi):
                     hi = signs[span_axes.index(a)]
                     ix.append(i1 if hi else i0 + 1)
                     sign = sign if hi else -sign
-            val = val + sign * _gather(arr, ix)
-        out = out + w[..., None] * val
+            val = _axpy(val, float(sign), _gather_planes(arr, ix))
+        out = _axpy(out, w, val)
     return out
 
 
@@ -325,19 +388,27 @@ def point_value(
     domain."""
     table = _as_table(tf)
     _check_points(table, s, "s")
-    u = table.to_bins(s)
-    if interpolation == "nearest":
-        idx = [jnp.clip(jnp.floor(u[..., a]), 0, r - 1).astype(jnp.int32)
-               for a, r in enumerate(table.shape)]
-        return _gather(table.table, idx)
-    if interpolation != "linear":
+    if interpolation not in ("nearest", "linear"):
         raise ValueError(f"interpolation must be 'nearest' or 'linear', got {interpolation!r}")
+    u = table.to_bins(s)
+    return jnp.stack(point_value_planes(table, [u[..., a] for a in range(table.ndim)],
+                                        interpolation=interpolation), axis=-1)
+
+
+def point_value_planes(table: IntegralTable, u: list, *, interpolation: str = "nearest",
+                       channels: int = 4) -> tuple[Array, ...]:
+    """`point_value` on bin coordinates `u` (a list of F arrays `(...)`), one array `(...)` per
+    channel: `(tau, tau*c_r, tau*c_g, tau*c_b)`, or only the first `channels` of them (1: the
+    extinction alone). The renderer's form (no channel axis)."""
+    if interpolation == "nearest":
+        idx = [jnp.clip(jnp.floor(x), 0, r - 1).astype(jnp.int32)
+               for x, r in zip(u, table.shape, strict=True)]
+        return _gather_planes(table.table[..., :channels], idx)
     # bin centres sit at u = i + 1/2: interpolate the bin table at u - 1/2 (clamped at the ends)
-    centred = u - 0.5
     f = table.ndim
     i0, t = [], []
     for a, r in enumerate(table.shape):
-        ua = jnp.clip(centred[..., a], 0, r - 1)
+        ua = jnp.clip(u[a] - 0.5, 0, r - 1)
         fl = jnp.clip(jnp.floor(ua), 0, max(r - 2, 0))
         i0.append(fl.astype(jnp.int32))
         t.append(ua - fl)
@@ -348,5 +419,5 @@ def point_value(
         for a, c in enumerate(corner):
             w = w * (t[a] if c else 1.0 - t[a])
             idx.append(jnp.minimum(i0[a] + c, table.shape[a] - 1))
-        out = out + w[..., None] * _gather(table.table, idx)
+        out = _axpy(out, w, _gather_planes(table.table[..., :channels], idx))
     return out

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._numerics import attenuated_length, opacity_from_depth, ratio
-from .integrals import LOOKUPS, IntegralTable, _as_table, _check_points, box_mean
+from .integrals import LOOKUPS, IntegralTable, _as_table, _check_points, box_mean_planes
 from .tf.surfaceness import Surfaceness
 
 FORMULAS = ("kraus", "engel", "exact")
@@ -75,15 +75,24 @@ def colour_from_means(
     absolute `eps_abs`) or Eq. 6 (`"engel"`) for the colour. Returns `(rgb (..., 3), alpha (...))`.
     """
     _check_formula(formula, ("kraus", "engel"))
-    mt, mk = mean[..., 0], mean[..., 1:]
+    rgb, alpha = colour_planes(mean[..., 0], [mean[..., c] for c in (1, 2, 3)], d,
+                               formula=formula, eps_abs=eps_abs)
+    return jnp.stack(rgb, axis=-1), alpha
+
+
+def colour_planes(mt, mk, d, *, formula: str = "kraus", eps_abs=0.0):
+    """`colour_from_means` with one array per channel: `mt` `(...)` mean extinction, `mk` a list
+    of 3 arrays `(...)` (mean `tau*c`), `d` `(...)`. Returns `((r, g, b), alpha)`, arrays
+    `(...)`. The one place of paper Eq. 4/11 (opacity), Eq. 6 (Engel) and Eq. 8/12 (the robust
+    eps-ratio)."""
     alpha = opacity_from_depth(d * mt)  # Eq. 4 / Eq. 11
     if formula == "engel":
-        rgb = d[..., None] * mk  # Eq. 6
-    else:
-        # Eq. 8 / Eq. 12 with the robust denominator. mean tau >= 0, so the denominator is
-        # >= eps_abs > 0 and neither value nor gradient can be NaN.
-        rgb = ratio(alpha[..., None] * mk, (mt + eps_abs)[..., None])
-    return rgb, alpha
+        return tuple(d * k for k in mk), alpha  # Eq. 6
+    # Eq. 8 / Eq. 12 with the robust denominator: alpha / (mean tau + eps) once, then times each
+    # channel's mean tau*c. mean tau >= 0, so the denominator is >= eps_abs > 0 and neither value
+    # nor gradient can be NaN.
+    q = ratio(alpha, mt + eps_abs)
+    return tuple(q * k for k in mk), alpha
 
 
 def absolute_eps(eps, table: IntegralTable, dtype) -> Float[Array, ""]:
@@ -125,12 +134,39 @@ def preintegrate_box(
     _check_formula(formula, ("kraus", "engel"))
     table = _as_table(tf)
     s_min, s_max = jnp.asarray(s_min), jnp.asarray(s_max)
-    mean = box_mean(table, s_min, s_max, lookup=lookup, min_texel=min_texel)
-    dt = mean.dtype
+    _check_points(table, s_min, "s_min")
+    _check_points(table, s_max, "s_max")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    rgb, alpha = preintegrate_box_planes(
+        table, s_min, s_max, d, formula=formula, eps_abs=absolute_eps(eps, table, s_min.dtype),
+        lookup=lookup, min_texel=min_texel, surfaceness=surfaceness, gradient=gradient)
+    return jnp.stack(rgb, axis=-1), alpha
+
+
+def preintegrate_box_planes(table: IntegralTable, s_min, s_max, d, *, formula, eps_abs, lookup,
+                            min_texel, surfaceness=None, gradient=None):
+    """`preintegrate_box` for the renderer: the same arguments (`table` an `IntegralTable`,
+    `eps_abs` absolute), the colour as separate planes: `((r, g, b), alpha)`, arrays `(...)`."""
+    f = table.ndim
+    u1, u2 = table.to_bins(s_min), table.to_bins(s_max)
+    mean = box_mean_planes(table, [u1[..., a] for a in range(f)], [u2[..., a] for a in range(f)],
+                           lookup=lookup, min_texel=min_texel,
+                           channels=1 if table.constant_colour else 4)
+    dt = mean[0].dtype
     d_eff = _optical_scale(d, 0.5 * (s_min + s_max), surfaceness, gradient, dt)
-    d_eff = jnp.broadcast_to(d_eff, mean.shape[:-1])
-    eps_abs = absolute_eps(eps, table, dt)
-    return colour_from_means(mean, d_eff, formula=formula, eps_abs=eps_abs)
+    d_eff = jnp.broadcast_to(d_eff, mean[0].shape)
+    return colour_planes(mean[0], colour_means(table, mean), d_eff, formula=formula,
+                         eps_abs=jnp.asarray(eps_abs, dt))
+
+
+def colour_means(table: IntegralTable, mean: tuple) -> list:
+    """The three `mean tau*c` planes from the looked-up means `mean` (4 planes; 1 plane, the
+    extinction, when `table.constant_colour`: then `mean tau*c = colour * mean tau`)."""
+    if table.constant_colour:
+        c = table.colour().astype(mean[0].dtype)
+        return [mean[0] * c[k] for k in range(3)]
+    return list(mean[1:])
 
 
 @eqx.filter_jit

@@ -31,13 +31,14 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .camera import Camera, camera_at
-from .integrals import IntegralTable, box_mean, integral_table, point_value
+from .integrals import IntegralTable, box_mean, integral_table, point_value_planes
 from .preintegrate import (
     DEFAULT_EPS,
     absolute_eps,
-    colour_from_means,
+    colour_means,
+    colour_planes,
     exact_segment,
-    preintegrate_box,
+    preintegrate_box_planes,
 )
 from .shearwarp import plan as shearwarp_plan
 from .shearwarp import render_object
@@ -196,9 +197,19 @@ def _brick_ranges(volume: Volume):
     nb = [max(1, -(-(n - 1) // BRICK)) for n in (nz, ny, nx)]
     pad = [(0, 0)] + [(0, b * BRICK + 1 - n) for b, n in zip(nb, (nz, ny, nx), strict=True)]
     fp = jnp.pad(f, pad, mode="edge")
-    win, strides = (1, BRICK + 1, BRICK + 1, BRICK + 1), (1, BRICK, BRICK, BRICK)
-    hi = jax.lax.reduce_window(fp, -jnp.inf, jax.lax.max, win, strides, "VALID")
-    lo = -jax.lax.reduce_window(-fp, -jnp.inf, jax.lax.max, win, strides, "VALID")
+
+    def blocks(x, reduce, combine):
+        # separable over the 3 axes: per axis, the blocks [8 b, 8 b + 8] of 9 voxels are the
+        # blocks of 8 (a reshape) combined with the next block's first voxel; one pass per axis
+        # (XLA's reduce_window over 9^3 windows took 10 ms for a 128^3 volume)
+        for axis, b in zip((1, 2, 3), nb, strict=True):
+            x = jnp.moveaxis(x, axis, -1)
+            body = x[..., : b * BRICK].reshape(*x.shape[:-1], b, BRICK)
+            x = jnp.moveaxis(combine(reduce(body, axis=-1), x[..., BRICK::BRICK]), -1, axis)
+        return x
+
+    hi = blocks(fp, jnp.max, jnp.maximum)
+    lo = blocks(fp, jnp.min, jnp.minimum)
     lows, highs = [], []
     for n, b, o, sp in zip((nx, ny, nz), (nb[2], nb[1], nb[0]), volume.origin, volume.spacing,
                            strict=True):
@@ -378,9 +389,11 @@ def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termina
 
     `xs = (z, z_next, z0, z1, active)`, each `(C, K)` (chunks x steps) but `active` `(C,)`:
     step `(c, k)` samples at `z`, composites the slab `[z0, z1]` by `colour(prev, cur, z0, z1)
-    -> (rgb, alpha)`, and takes the next step's samples at `z_next`. The next samples are
+    -> ((r, g, b), alpha)`, and takes the next step's samples at `z_next`. The next samples are
     carried (a loop carry is materialised once; a sample used directly is an elementwise
     producer that XLA fuses into -- and recomputes in -- each of its consumers: 8x for post).
+    The accumulator is carried as 4 separate planes and `colour` returns planes `((r, g, b),
+    alpha)`: XLA on CPU composites a channel-last `(..., 4)` array 4x slower (docs/perf.md).
     Each chunk runs under `jax.checkpoint`; with `skip_empty` a chunk whose `active` is False
     only keeps the sample buffers current, and with `early_termination = t` a chunk is skipped
     once every pixel (of `counted`, a bool mask like `acc0[..., 0]`; default all) has opacity
@@ -389,9 +402,10 @@ def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termina
         acc, prev, cur = carry
         z_next, z0, z1 = x
         rgb, alpha = colour(prev, cur, z0, z1)
-        seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
+        t = 1.0 - acc[3]
+        acc = tuple(a + t * c for a, c in zip(acc, (*rgb, alpha), strict=True))
         keep = prev if method == "post" else cur  # post needs no previous sample
-        return (acc + (1.0 - acc[..., 3:]) * seg, keep, sample(z_next)), None
+        return (acc, keep, sample(z_next)), None
 
     @jax.checkpoint
     def chunk_body(carry, x):
@@ -408,14 +422,15 @@ def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termina
             return run(carry), None
         go = act
         if early_termination > 0:
-            opacity = carry[0][..., 3]
+            opacity = carry[0][3]
             if counted is not None:
                 opacity = jnp.where(counted, opacity, 1.0)
             go = go & (jnp.min(opacity) < 1.0 - early_termination)
         return jax.lax.cond(go, run, skip, carry), None
 
     first = sample(xs[0][0, 0])
-    return jax.lax.scan(chunk_body, (acc0, prev0, first), xs)[0][0]
+    planes = tuple(acc0[..., c] for c in range(4))
+    return jnp.stack(jax.lax.scan(chunk_body, (planes, prev0, first), xs)[0][0], axis=-1)
 
 
 def _box_of(samples):
@@ -434,27 +449,33 @@ def _box_of(samples):
 
 def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, lookup, min_texel,
               surfaceness, shading):
-    """Premultiplied `rgb` `(H, W, 3)` and `alpha` `(H, W)` of one slab from its samples:
-    `post` classifies `cur` `(H, W, F)`; `segment` pre-integrates the pair `prev`, `cur`
+    """Premultiplied colour `(r, g, b)` and `alpha`, arrays `(H, W)`, of one slab from its
+    samples: `post` classifies `cur` `(H, W, F)`; `segment` pre-integrates the pair `prev`, `cur`
     `(H, W, F)`; `frustum` the box of the 8 corner samples `prev`, `cur` `(H + 1, W + 1, F)`,
     with the eye-space gradient `grad` `(H, W, F, 3)` (or None) for surfaceness and shading.
     `d` `(H, W)`: the slab's length along each pixel's ray. Shared by both slicings."""
     if method == "post":
-        mean = point_value(table, cur, interpolation="nearest" if lookup == "nearest"
-                           else "linear")
-        return colour_from_means(mean, d, formula="kraus", eps_abs=eps_abs)
+        u = table.to_bins(cur)
+        mean = point_value_planes(table, [u[..., a] for a in range(table.ndim)],
+                                  interpolation="nearest" if lookup == "nearest" else "linear",
+                                  channels=1 if table.constant_colour else 4)
+        return colour_planes(mean[0], colour_means(table, mean), d, formula="kraus",
+                             eps_abs=eps_abs)
     if method == "segment" and formula == "exact":
-        return exact_segment(table, prev, cur, d)
+        rgb, alpha = exact_segment(table, prev, cur, d)
+        return tuple(rgb[..., c] for c in range(3)), alpha
     if method == "segment":
         s_min, s_max = _box_of([prev, cur])
     else:
         s_min, s_max = _box_of([*_quad(prev), *_quad(cur)])
-    rgb, alpha = preintegrate_box(
-        table, s_min, s_max, d, formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
-        surfaceness=surfaceness, gradient=None if surfaceness is None else _safe_norm(grad),
+    rgb, alpha = preintegrate_box_planes(
+        table, s_min, s_max, d, formula=formula, eps_abs=eps_abs, lookup=lookup,
+        min_texel=min_texel, surfaceness=surfaceness,
+        gradient=None if surfaceness is None else _safe_norm(grad),
     )
     if shading is not None:
-        rgb = _shade(rgb, alpha, grad, shading)
+        shaded = _shade(jnp.stack(rgb, axis=-1), alpha, grad, shading)
+        rgb = tuple(shaded[..., c] for c in range(3))
     return rgb, alpha
 
 

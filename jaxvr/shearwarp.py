@@ -47,9 +47,10 @@ def _is_concrete(x) -> bool:
 
 
 def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample: int):
-    """Static layout per principal axis: a tuple of `(axis, n_slices, NU, NV, m)`, one entry per
-    axis some camera of (batched) `camera` looks along (all 3 when the camera is traced). The
-    intermediate image `(NU, NV)` is sized for the largest shear of those cameras."""
+    """Static layout per principal axis: a tuple of `(axis, n_slices, NU, NV, m, smax_i,
+    smax_j)`, one entry per axis some camera of (batched) `camera` looks along (all 3 when the
+    camera is traced). The intermediate image `(NU, NV)` is sized for the largest shears
+    `smax_i`, `smax_j` (in-slice voxels per slice) of those cameras."""
     shape_xyz = volume.shape[::-1]
     sp = np.asarray(volume.spacing, np.float64)
     m = int(oversample)
@@ -81,7 +82,7 @@ def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample
         s = max(s, 2)
         nu = _round_up(math.ceil(m * (ni - 1 + (nk - 1) * smax_i)) + 3 * m, m)
         nv = _round_up(math.ceil(m * (nj - 1 + (nk - 1) * smax_j)) + 3 * m, m)
-        out.append((a, s, nu, nv, m))
+        out.append((a, s, nu, nv, m, smax_i, smax_j))
     return tuple(out)
 
 
@@ -89,40 +90,50 @@ def _round_up(n, m):
     return -(-n // m) * m
 
 
-def _sample_slice(vol_t, kpos, c_i, c_j, n_i, n_j, m):
-    """Values `(n_i, n_j, F)` of the transposed volume `vol_t` `(F, nk, ni, nj)` at the points
-    `(kpos, c_i + u / m, c_j + w / m)` (voxel coordinates, `u < n_i`, `w < n_j`, both multiples
-    of `m`): linear between the two voxel slices around `kpos`, bilinear in the slice with one
-    pair of weights per phase `(u mod m, w mod m)`. Points up to one voxel outside the slice get
-    the edge values, farther ones 0 (the caller gives their rays no length there). No gathers:
-    one dynamic update and `m^2` dynamic windows with per-slice offsets. Needs `c_i, c_j <= -1`
-    and `-c + ni + 2 <= n / m + 1` per axis (the layout of `plan` guarantees both)."""
+def _slab_buffer(vol_t, k_base, n_k, pad_lo, pad_hi):
+    """`n_k` voxel slices from `k_base` of the transposed volume `vol_t` `(F, nk, ni, nj)`,
+    padded in the slice plane by one voxel of edge values and then by zeros (`pad_lo` before,
+    `pad_hi` after, per in-slice axis): `(F, n_k, ni + 2 + pad_lo + pad_hi, ...)`. Voxel `x` of
+    the slice sits at buffer index `x + 1 + pad_lo`. Points up to one voxel outside the slice
+    thus get the edge values, farther ones 0 (the rays there have no length in the box)."""
     f, nk, ni, nj = vol_t.shape
-    k0 = jnp.clip(jnp.floor(kpos), 0, nk - 2)
-    t = kpos - k0
-    two = jax.lax.dynamic_slice_in_dim(vol_t, k0.astype(jnp.int32), 2, axis=1)
-    sl = two[:, 0] * (1 - t) + two[:, 1] * t  # (F, ni, nj)
-    sl = jnp.pad(sl, ((0, 0), (1, 1), (1, 1)), mode="edge")  # sl'[x + 1] = sl[x], x in [-1, ni]
+    slab = jax.lax.dynamic_slice_in_dim(vol_t, k_base, n_k, axis=1)
+    slab = jnp.pad(slab, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
+    return jnp.pad(slab, ((0, 0), (0, 0), (pad_lo[0], pad_hi[0]), (pad_lo[1], pad_hi[1])))
+
+
+def _sample_window(buf, k_local, c_i, c_j, n_i, n_j, m, off):
+    """Values `(n_i, n_j, F)` at the points `(k_local, c_i + u / m, c_j + w / m)` (`k_local`:
+    slice position in the slab buffer `buf` of `_slab_buffer`, fractional; `c_i`, `c_j`: voxel
+    coordinates; `u < n_i`, `w < n_j`, both multiples of `m`): linear between the two voxel
+    slices around `k_local`, bilinear in the slice with one pair of weights per phase
+    `(u mod m, w mod m)` -- every sample of a phase has the same weights, so a phase is one
+    dynamic window of `buf` blended with scalar weights: no gathers. `off` `(2,)`: the buffer
+    index of voxel 0 per in-slice axis."""
+    f, n_k = buf.shape[:2]
+    k0 = jnp.clip(jnp.floor(k_local), 0, n_k - 2)
+    t = k_local - k0
+    k0 = k0.astype(jnp.int32)
     pi, pj = n_i // m, n_j // m
-    b_i, b_j = jnp.floor(c_i), jnp.floor(c_j)
-    # buf[o + y] = sl'[y] with o = -(b + 1): buf[p] = sl'[b + 1 + p] = sl[b + p]
     zero = jnp.zeros((), jnp.int32)
-    buf = jnp.zeros((f, pi + 2, pj + 2), vol_t.dtype)
-    buf = jax.lax.dynamic_update_slice(
-        buf, sl, (zero, (-(b_i + 1)).astype(jnp.int32), (-(b_j + 1)).astype(jnp.int32)))
     rows = []
     for p in range(m):
         x = c_i + p / m
-        wi = x - jnp.floor(x)
-        si = (jnp.floor(x) - b_i).astype(jnp.int32)  # 0 or 1
+        wi, xi = x - jnp.floor(x), (jnp.floor(x) + off[0]).astype(jnp.int32)
         row = []
         for q in range(m):
             y = c_j + q / m
-            wj = y - jnp.floor(y)
-            sj = (jnp.floor(y) - b_j).astype(jnp.int32)
-            win = jax.lax.dynamic_slice(buf, (zero, si, sj), (f, pi + 1, pj + 1))
-            row.append((1 - wi) * ((1 - wj) * win[:, :-1, :-1] + wj * win[:, :-1, 1:])
-                       + wi * ((1 - wj) * win[:, 1:, :-1] + wj * win[:, 1:, 1:]))
+            wj, yj = y - jnp.floor(y), (jnp.floor(y) + off[1]).astype(jnp.int32)
+            # 8 dynamic windows with scalar weights: XLA fuses each into the sum (a window
+            # blended through static sub-slices of one larger window ran 15x slower)
+            val = 0.0
+            for dk, wk in ((0, 1 - t), (1, t)):
+                for di, wa in ((0, 1 - wi), (1, wi)):
+                    for dj, wb in ((0, 1 - wj), (1, wj)):
+                        win = jax.lax.dynamic_slice(buf, (zero, k0 + dk, xi + di, yj + dj),
+                                                    (f, 1, pi, pj))[:, 0]
+                        val = val + (wk * wa * wb) * win
+            row.append(val)
         rows.append(jnp.stack(row))
     ph = jnp.stack(rows)  # (m, m, F, pi, pj)
     return ph.transpose(3, 0, 4, 1, 2).reshape(pi * m, pj * m, f)
@@ -144,14 +155,19 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
                  min_texel, chunk, skip_empty, early_termination):
     """One orthographic camera looking along principal axis `layout[0]`: RGBA `(H, W, 4)`.
     `nonempty_k` `(B, 2)`: slice-coordinate ranges of the non-empty bricks along that axis
-    (rows of `+inf, -inf` for empty ones)."""
+    (rows of `+inf, -inf` for empty ones).
+
+    The slices run in chunks of `chunk` steps; a chunk touches only the window of the
+    intermediate image that its slices project to (the slice's size plus the chunk's shear, not
+    the whole sheared image: at 45 degrees half the pixels), samples from a zero-padded buffer
+    of its own voxel slices, and composites into that window."""
     from .render import _classify, _march
 
-    a, n_s, nu, nv, m = layout
+    a, n_s, nu, nv, m, smax_i, smax_j = layout
     i_ax, j_ax = _INPLANE[a]
     dt = volume.dtype
     vol_t = jnp.transpose(volume.fields, (0, 3 - a, 3 - i_ax, 3 - j_ax))
-    _, nk, ni, nj = vol_t.shape
+    nf, nk, ni, nj = vol_t.shape
     sp = jnp.asarray(volume.spacing, dt)
     org = jnp.asarray(volume.origin, dt)
     v = camera.forward.astype(dt) / sp  # voxel units per world unit along the ray
@@ -166,7 +182,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     w0 = jnp.minimum(0.0, -(nk - 1) * s_j) - 1.0
     corners = method == "frustum"
     half = 0.5 / m if corners else 0.0
-    n_i, n_j = (nu + m, nv + m) if corners else (nu, nv)  # corner grid: NU + 1 rounded up
+    e = 1 if corners else 0  # a corner grid has one more point per axis
 
     # the part of each centre ray inside the box of voxel centres, in slice coordinates
     uc = u0 + jnp.arange(nu, dtype=dt) / m
@@ -182,17 +198,19 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     if method == "post":
         k_lo = jnp.clip(kpos - 0.5 * step, 0, nk - 1)
         k_hi = jnp.clip(kpos + 0.5 * step, 0, nk - 1)
-        zs = kpos
+        zs, fronts = kpos, kpos
     else:
         k_lo, k_hi = jnp.minimum(kpos[:-1], kpos[1:]), jnp.maximum(kpos[:-1], kpos[1:])
-        zs = kpos[1:]
+        zs, fronts = kpos[1:], kpos[:-1]
     n_steps = zs.shape[0]
     n_chunks = -(-n_steps // chunk)
     pad = n_chunks * chunk - n_steps
     if pad:  # padded steps: empty slabs at the last sample
-        zs, k_lo, k_hi = (jnp.concatenate([x, jnp.broadcast_to(zs[-1:], (pad,))])
-                          for x in (zs, k_lo, k_hi))
-    zs_c, lo_c, hi_c = (x.reshape(n_chunks, chunk) for x in (zs, k_lo, k_hi))
+        zs, k_lo, k_hi, fronts = (jnp.concatenate([x, jnp.broadcast_to(zs[-1:], (pad,))])
+                                  for x in (zs, k_lo, k_hi, fronts))
+    zs_next = jnp.concatenate([zs[1:], zs[-1:]])
+    zs_c, zn_c, lo_c, hi_c, fr_c = (x.reshape(n_chunks, chunk)
+                                    for x in (zs, zs_next, k_lo, k_hi, fronts))
     if skip_empty:
         c_lo, c_hi = jnp.min(lo_c, 1) - 1.0, jnp.max(hi_c, 1) + 1.0
         active = jnp.any((nonempty_k[None, :, 1] >= c_lo[:, None])
@@ -201,23 +219,69 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
         active = jnp.ones((n_chunks,), bool)
     eps_abs = absolute_eps(eps, table, dt)
 
-    def sample(k):
-        return _sample_slice(vol_t, k, u0 - half + k * s_i, w0 - half + k * s_j, n_i, n_j,
-                             m)[: nu + (1 if corners else 0), : nv + (1 if corners else 0)]
+    # Static window and slab-buffer sizes. A chunk's samples lie between its first front and its
+    # last `z_next`, (chunk + 1) steps apart; the window is the slices' footprint [-1, n] voxels
+    # over that span of shear plus margins for rounding, in whole voxels of m pixels.
+    span = (chunk + 2) * step
+    win_i = min(nu, m * int(math.ceil(ni + 8 + span * smax_i)))
+    win_j = min(nv, m * int(math.ceil(nj + 8 + span * smax_j)))
+    n_kb = min(nk, int(math.ceil(span)) + 4)
+    pad_lo = (int(math.ceil(span * smax_i)) + 6, int(math.ceil(span * smax_j)) + 6)
+    pad_hi = (win_i // m - ni + 6, win_j // m - nj + 6)
+    if win_i == nu:  # the window is the whole image: samples reach its far end
+        pad_lo = (int(math.ceil((nk - 1) * smax_i)) + 6, pad_lo[1])
+    if win_j == nv:
+        pad_lo = (pad_lo[0], int(math.ceil((nk - 1) * smax_j)) + 6)
+    off = (1 + pad_lo[0], 1 + pad_lo[1])
 
-    zs_next = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
+    # per chunk: the window's first pixel (a multiple of m) and the slab buffer's first slice
+    allk = jnp.concatenate([zs_c, zn_c, lo_c, hi_c, fr_c], axis=1)
+    kmin, kmax = jnp.min(allk, 1), jnp.max(allk, 1)
 
-    def colour(prev, cur, k0, k1):
-        d = jnp.maximum(jnp.minimum(k1, kb) - jnp.maximum(k0, ka), 0.0) * unit
-        return _classify(table, prev, cur, d, None, method=method, formula=formula, eps=eps,
-                         eps_abs=eps_abs, lookup=lookup, min_texel=min_texel, surfaceness=None,
-                         shading=None)
+    def first_pixel(s_x, x0, win, n):
+        lowest = -1.0 - x0 - jnp.maximum(kmin * s_x, kmax * s_x) - half  # voxel units
+        p = m * (jnp.floor(lowest) - 2.0)
+        return jnp.clip(p, 0, n - win).astype(jnp.int32)
 
-    acc0 = jnp.zeros((nu, nv, 4), dt)
-    prev0 = sample(kpos[0]) if method != "post" else jnp.zeros((1, 1, volume.n_fields), dt)
-    inter = _march(sample, colour, acc0, prev0, (zs_c, zs_next, lo_c, hi_c, active),
-                   method=method, skip_empty=skip_empty, early_termination=early_termination,
-                   counted=hit)
+    p_i, p_j = first_pixel(s_i, u0, win_i, nu), first_pixel(s_j, w0, win_j, nv)
+    k_base = jnp.clip(jnp.floor(kmin) - 1.0, 0, nk - n_kb).astype(jnp.int32)
+
+    def chunk_body(acc, x):
+        z, z_next, k0s, k1s, front, act, pi_, pj_, kb0 = x
+        buf = _slab_buffer(vol_t, kb0, n_kb, pad_lo, pad_hi)
+        ci0 = u0 + pi_.astype(dt) / m - half
+        cj0 = w0 + pj_.astype(dt) / m - half
+        kbf = kb0.astype(dt)
+
+        def sample(k):
+            return _sample_window(buf, k - kbf, ci0 + k * s_i, cj0 + k * s_j, win_i + m * e,
+                                  win_j + m * e, m, off)[: win_i + e, : win_j + e]
+
+        def window(x2):
+            return jax.lax.dynamic_slice(x2, (pi_, pj_), (win_i, win_j))
+
+        ka_w, kb_w, hit_w = window(ka), window(kb), window(hit)
+
+        def colour(prev, cur, k0, k1):
+            d = jnp.maximum(jnp.minimum(k1, kb_w) - jnp.maximum(k0, ka_w), 0.0) * unit
+            return _classify(table, prev, cur, d, None, method=method, formula=formula,
+                             eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
+                             surfaceness=None, shading=None)
+
+        acc_w = jnp.stack([window(p) for p in acc], axis=-1)
+        prev0 = sample(front[0]) if method != "post" else jnp.zeros((1, 1, nf), dt)
+        out = _march(sample, colour, acc_w, prev0,
+                     (z[None], z_next[None], k0s[None], k1s[None], act[None]), method=method,
+                     skip_empty=skip_empty, early_termination=early_termination,
+                     counted=hit_w)
+        acc = tuple(jax.lax.dynamic_update_slice(p, out[..., c], (pi_, pj_))
+                    for c, p in enumerate(acc))
+        return acc, None
+
+    acc0 = tuple(jnp.zeros((nu, nv), dt) for _ in range(4))
+    planes = jax.lax.scan(jax.checkpoint(chunk_body), acc0,
+                          (zs_c, zn_c, lo_c, hi_c, fr_c, active, p_i, p_j, k_base))[0]
+    inter = jnp.stack(planes, axis=-1)
 
     # warp: each output pixel's ray meets slice k = 0 at intermediate coordinates (U, V)
     o, _ = camera.rays(corners=False)

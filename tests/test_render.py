@@ -523,3 +523,47 @@ def test_3d_tf_constant_along_the_third_field_equals_the_2d_render(method):
     b = render(vol3, tf3, cam, method=method, n_slices=12)
     assert float(a[..., 3].max()) > 0.1
     assert_close(b, a, atol=2e-6)
+
+
+# ------------------------------------------------------------------------------------------
+# Trace-time specialisation: a TF of one colour looks up its extinction alone
+
+
+def test_constant_colour_is_detected_on_concrete_tables_only():
+    from jaxvr.integrals import integral_table
+
+    one = jaxvr.Grid.from_table(jnp.asarray([0.0, 2.0, 0.0, 5.0]), jnp.tile(
+        jnp.asarray([[0.9, 0.5, 0.1]]), (4, 1)), domain=[(0, 1)], parameterization="bounded")
+    assert integral_table(one).constant_colour
+    assert not integral_table(step_tf()).constant_colour  # a colour ramp
+    seen = []
+
+    @jax.jit
+    def traced(tf):
+        t = integral_table(tf)
+        seen.append(t.constant_colour)
+        return t.tau_scale
+
+    traced(one)
+    assert seen == [False]
+
+
+@pytest.mark.parametrize("slicing", ["view", "object"])
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+def test_constant_colour_path_leaves_the_image_unchanged(method, slicing):
+    from jaxvr.integrals import IntegralTable, integral_table
+
+    vol = datasets.marschner_lobb(16, dtype=F64)
+    s = (np.arange(32) + 0.5) / 32
+    tf = jaxvr.Grid.from_table(jnp.asarray(np.where(s > 0.45, 6.0 * s, 0.0)),
+                               jnp.tile(jnp.asarray([[0.8, 0.6, 0.2]]), (32, 1)),
+                               domain=[(0, 1)], parameterization="bounded")
+    fast = integral_table(tf)
+    assert fast.constant_colour
+    general = IntegralTable(fast.prefix, fast.tau_scale, fast.domain, fast.shape,
+                            constant_colour=False)
+    cam = look_at((2.0, -1.5, 1.2), (0, 0, 0), image_size=(20, 20), width=2.2)
+    kw = dict(method=method, n_slices=24, slicing=slicing)
+    a, b = render(vol, fast, cam, **kw), render(vol, general, cam, **kw)
+    assert float(b[..., 3].max()) > 0.3
+    assert_close(a, b, atol=1e-12)
