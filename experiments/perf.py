@@ -7,7 +7,10 @@
 2. Skipping: the CT head with a bone-only and a skin + bone 1-D TF, frustum, 256^2, 192 slices:
    plain (one tile, no skipping) vs empty-space skipping vs skipping + early termination 1e-3,
    with the max abs image difference.
-3. Gradients in bounded memory: frustum, 2-D TF, 512^2, 300 slices: gradient time over forward
+3. Trace-time specialisation: a one-colour TF on the CT head, 256^2, 192 slices, post and
+   frustum with both slicings: the general path (4 table channels) vs the constant-colour one
+   (the extinction alone), with the max abs image difference.
+4. Gradients in bounded memory: frustum, 2-D TF, 512^2, 300 slices: gradient time over forward
    time, and XLA's temp-buffer size of the compiled gradient for two checkpoint chunk sizes.
 
 Run: python experiments/perf.py [--small] [--out docs/perf.md]
@@ -125,6 +128,41 @@ def skipping(res, n_slices, repeats, lines):
     lines.append("")
 
 
+def specialisation(res, n_slices, repeats, lines):
+    """A one-colour TF: the integral table built from concrete values knows its colour is
+    constant (a static flag), so the renderer reads the extinction channel alone."""
+    vol, name = ct_scene()
+    if vol is None:
+        vol, name = jaxvr.datasets.marschner_lobb(128), "Marschner-Lobb 128^3"
+    s = (np.arange(96) + 0.5) / 96
+    tau = np.where(s > 0.45, 2.0, 0.0) + np.where((s > 0.24) & (s < 0.36), 0.05, 0.0)
+    col = np.tile([[0.95, 0.9, 0.8]], (96, 1))
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0, 1)], parameterization="bounded")
+    fast = jaxvr.integral_table(tf)
+    assert fast.constant_colour
+    general = jaxvr.IntegralTable(fast.prefix, fast.tau_scale, fast.domain, fast.shape,
+                                  constant_colour=False)
+    c = np.asarray(vol.center)
+    cam = jaxvr.look_at(c + np.array([0.3, -2.0, 0.4]) * vol.diagonal, c, up=(0, 0, 1),
+                        image_size=(res, res), width=vol.diagonal * 0.85)
+    lines += [f"### Trace-time specialisation: a one-colour TF, {name}, {res}^2, "
+              f"{n_slices} slices", "",
+              "| method | slicing | all 4 channels (s) | extinction only (s) | speed-up "
+              "| max diff |", "|---|---|---|---|---|---|"]
+    for method in ("post", "frustum"):
+        for slicing in ("view", "object"):
+            f = jax.jit(lambda v, t, m=method, sl=slicing: jaxvr.render(
+                v, t, cam, method=m, n_slices=n_slices, slicing=sl))
+            a, b = f(vol, general), f(vol, fast)
+            tg = best_time(lambda f=f: f(vol, general), repeats)[0]
+            tc = best_time(lambda f=f: f(vol, fast), repeats)[0]
+            lines.append(f"| {method} | {slicing} | {tg:.3f} | {tc:.3f} | {tg / tc:.2f}x | "
+                         f"{float(jnp.max(jnp.abs(a - b))):.1e} |")
+            print(lines[-1], flush=True)
+    lines.append("")
+
+
 def gradients(vol, tf, cam, n_slices, repeats, lines):
     lines += [f"### Gradient of a loss w.r.t. the 2-D TF: frustum, {cam.image_size[0]}^2, "
               f"{n_slices} slices", "",
@@ -159,6 +197,7 @@ def main():
              "a first (compiling) run; compile time is that first run minus the best.", ""]
     vol, tf, cam = table1(res, n, args.repeats, lines)
     skipping(res // 2, int(n * 0.64), args.repeats, lines)
+    specialisation(res // 2, int(n * 0.64), args.repeats, lines)
     gradients(vol, tf, cam, n, 1, lines)
     with open(args.out, "w") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -76,7 +76,7 @@ class IntegralTable(eqx.Module):
     tau_scale: Float[Array, ""]
     domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
     shape: tuple[int, ...] = eqx.field(static=True)
-    constant_colour: bool = eqx.field(static=True, default=False)
+    constant_colour: bool = eqx.field(static=True, default=False, kw_only=True)
 
     def colour(self) -> Float[Array, "3"]:
         """The colour `(3,)` of the bin with the largest `tau` (`tau*c / tau` there; 0 for an
@@ -335,11 +335,11 @@ def _axis_pieces(ulo, uhi, r: int):
     w_last = uhi - i1
     n_mid = i1 - i0 - 1
     width = w_first + n_mid + w_last
-    width_safe = jnp.where(same, jnp.ones_like(width), width)
+    inv = 1.0 / jnp.where(same, jnp.ones_like(width), width)  # one division, 3 weights
     one, zero = jnp.ones_like(ulo), jnp.zeros_like(ulo)
-    m_first = jnp.where(same, one, w_first / width_safe)
-    m_mid = jnp.where(same, zero, 1.0 / width_safe)
-    m_last = jnp.where(same, zero, w_last / width_safe)
+    m_first = jnp.where(same, one, w_first * inv)
+    m_mid = jnp.where(same, zero, inv)
+    m_last = jnp.where(same, zero, w_last * inv)
     ints = (i0.astype(jnp.int32), i1.astype(jnp.int32))
     del dt
     return ints, (m_first, m_mid, m_last)

@@ -398,6 +398,22 @@ def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termina
     only keeps the sample buffers current, and with `early_termination = t` a chunk is skipped
     once every pixel (of `counted`, a bool mask like `acc0[..., 0]`; default all) has opacity
     >= 1 - t. `prev0` is the first slab's front sample (post: a placeholder)."""
+    def chunk_body(carry, x):
+        return _march_chunk(sample, colour, carry, x, method=method, skip_empty=skip_empty,
+                            early_termination=early_termination, counted=counted), None
+
+    first = sample(xs[0][0, 0])
+    planes = tuple(acc0[..., c] for c in range(4))
+    out = jax.lax.scan(jax.checkpoint(chunk_body), (planes, prev0, first), xs)[0][0]
+    return jnp.stack(out, axis=-1)
+
+
+def _march_chunk(sample, colour, carry, x, *, method, skip_empty, early_termination,
+                 counted=None, keep_samples=True):
+    """One chunk of `_march`: `carry = (acc, prev, cur)` (acc: 4 planes; prev, cur: the
+    samples), `x = (z, z_next, z0, z1, active)` with `(K,)` steps and a scalar `active`. A
+    skipped chunk keeps the sample buffers current (`keep_samples`; not needed by a caller that
+    samples afresh for the next chunk)."""
     def step(carry, x):
         acc, prev, cur = carry
         z_next, z0, z1 = x
@@ -407,30 +423,26 @@ def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termina
         keep = prev if method == "post" else cur  # post needs no previous sample
         return (acc, keep, sample(z_next)), None
 
-    @jax.checkpoint
-    def chunk_body(carry, x):
-        z, z_next, z0, z1, act = x
+    z, z_next, z0, z1, act = x
 
-        def run(c):
-            return jax.lax.scan(step, c, (z_next, z0, z1))[0]
+    def run(c):
+        return jax.lax.scan(step, c, (z_next, z0, z1))[0]
 
-        def skip(c):  # keep the sample buffers current for the next chunk
-            acc, prev, _ = c
-            return acc, (prev if method == "post" else sample(z[-1])), sample(z_next[-1])
+    def skip(c):  # keep the sample buffers current for the next chunk
+        if not keep_samples:
+            return c
+        acc, prev, _ = c
+        return acc, (prev if method == "post" else sample(z[-1])), sample(z_next[-1])
 
-        if not (skip_empty or early_termination > 0):
-            return run(carry), None
-        go = act
-        if early_termination > 0:
-            opacity = carry[0][3]
-            if counted is not None:
-                opacity = jnp.where(counted, opacity, 1.0)
-            go = go & (jnp.min(opacity) < 1.0 - early_termination)
-        return jax.lax.cond(go, run, skip, carry), None
-
-    first = sample(xs[0][0, 0])
-    planes = tuple(acc0[..., c] for c in range(4))
-    return jnp.stack(jax.lax.scan(chunk_body, (planes, prev0, first), xs)[0][0], axis=-1)
+    if not (skip_empty or early_termination > 0):
+        return run(carry)
+    go = act
+    if early_termination > 0:
+        opacity = carry[0][3]
+        if counted is not None:
+            opacity = jnp.where(counted, opacity, 1.0)
+        go = go & (jnp.min(opacity) < 1.0 - early_termination)
+    return jax.lax.cond(go, run, skip, carry)
 
 
 def _box_of(samples):
@@ -480,8 +492,9 @@ def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, looku
 
 
 def _quad(s):
-    """The 4 corner samples of each pixel `(4, H, W, F)` from a corner grid `(H+1, W+1, F)`."""
-    return jnp.stack([s[:-1, :-1], s[:-1, 1:], s[1:, :-1], s[1:, 1:]])
+    """The 4 corner samples of each pixel, 4 arrays `(H, W, F)`, from a corner grid
+    `(H+1, W+1, F)` (a list, not a stacked array: the min/max fuse with the slices)."""
+    return [s[:-1, :-1], s[:-1, 1:], s[1:, :-1], s[1:, 1:]]
 
 
 @eqx.filter_jit

@@ -161,7 +161,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     intermediate image that its slices project to (the slice's size plus the chunk's shear, not
     the whole sheared image: at 45 degrees half the pixels), samples from a zero-padded buffer
     of its own voxel slices, and composites into that window."""
-    from .render import _classify, _march
+    from .render import _classify, _march_chunk
 
     a, n_s, nu, nv, m, smax_i, smax_j = layout
     i_ax, j_ax = _INPLANE[a]
@@ -268,14 +268,13 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
                              eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
                              surfaceness=None, shading=None)
 
-        acc_w = jnp.stack([window(p) for p in acc], axis=-1)
         prev0 = sample(front[0]) if method != "post" else jnp.zeros((1, 1, nf), dt)
-        out = _march(sample, colour, acc_w, prev0,
-                     (z[None], z_next[None], k0s[None], k1s[None], act[None]), method=method,
-                     skip_empty=skip_empty, early_termination=early_termination,
-                     counted=hit_w)
-        acc = tuple(jax.lax.dynamic_update_slice(p, out[..., c], (pi_, pj_))
-                    for c, p in enumerate(acc))
+        carry = (tuple(window(p) for p in acc), prev0, sample(z[0]))
+        out = _march_chunk(sample, colour, carry, (z, z_next, k0s, k1s, act), method=method,
+                           skip_empty=skip_empty, early_termination=early_termination,
+                           counted=hit_w, keep_samples=False)[0]
+        acc = tuple(jax.lax.dynamic_update_slice(p, o, (pi_, pj_))
+                    for p, o in zip(acc, out, strict=True))
         return acc, None
 
     acc0 = tuple(jnp.zeros((nu, nv), dt) for _ in range(4))

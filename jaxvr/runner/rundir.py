@@ -31,6 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from jaxvr.io import _atomic_write
@@ -269,6 +270,10 @@ class RunContext:
         result["unit_seconds"] = time.perf_counter() - t0
         write_json(path, result)
         self.computed += 1
+        # Units compile programs of their own: free them. XLA's CPU backend maps ~200 memory
+        # regions per compiled program and Linux allows 65530 per process by default
+        # (vm.max_map_count), so a sweep that kept every program crashed after ~270 of them.
+        jax.clear_caches()
         return result
 
     def map_units(self, items, desc: str):
