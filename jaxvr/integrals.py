@@ -162,10 +162,16 @@ def _gather(arr: Array, idx: list) -> Array:
 
 
 def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
-    """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays (one gather per channel):
-    the renderer keeps channels apart, since XLA on CPU computes a channel-last `(..., 4)` array
-    and its broadcasts several times slower than four separate planes."""
-    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
+    """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays: the renderer keeps
+    channels apart, since XLA on CPU computes with a channel-last `(..., 4)` array and its
+    broadcasts several times slower than with four separate planes. 1-D tables: one gather per
+    channel (view-aligned post 1.6x faster than splitting gathered rows, measured at 256^2);
+    2-D and 3-D: one gather of whole rows, then split (their 4^F corner reads per box would
+    otherwise make 4x the gathers to compile -- minutes for the higher-order gradient tests)."""
+    if len(idx) == 1:
+        return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
+    rows = arr[tuple(idx)]
+    return tuple(rows[..., c] for c in range(arr.shape[-1]))
 
 
 def _axpy(out, w, planes):
