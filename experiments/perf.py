@@ -188,17 +188,23 @@ def main():
     ap.add_argument("--small", action="store_true", help="128^2, 64 slices (a quick check)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", default="docs/perf.md")
+    ap.add_argument("--sections", default="table1,skipping,specialisation,gradients",
+                    help="comma-separated subset to run (all by default)")
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     res, n = (128, 64) if args.small else (512, 300)
     lines = ["# Performance (measured by `python experiments/perf.py"
              + (" --small" if args.small else "") + "`)", "",
              f"Machine: {platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform} "
              f"device(s), JAX {jax.__version__}. Times are the best of {args.repeats} runs after "
              "a first (compiling) run; compile time is that first run minus the best.", ""]
-    vol, tf, cam = table1(res, n, args.repeats, lines)
-    skipping(res // 2, int(n * 0.64), args.repeats, lines)
-    specialisation(res // 2, int(n * 0.64), args.repeats, lines)
-    gradients(vol, tf, cam, n, 1, lines)
+    vol, tf, cam = table1(res, n, args.repeats, lines if "table1" in sections else [])
+    if "skipping" in sections:
+        skipping(res // 2, int(n * 0.64), args.repeats, lines)
+    if "specialisation" in sections:
+        specialisation(res // 2, int(n * 0.64), args.repeats, lines)
+    if "gradients" in sections:
+        gradients(vol, tf, cam, n, 1, lines)
     with open(args.out, "w") as fh:
         fh.write("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
