@@ -573,8 +573,9 @@ def render(
     without gathers, composited into an intermediate image of `oversample` pixels per voxel
     and warped to the output -- shear-warp, `jaxvr.shearwarp`). With `"object"`, `n_slices` /
     `slice_distance` count slices along the principal axis (default: one per voxel slice),
-    `depths`, `tile`, `surfaceness` and `shading` do not apply, and batched cameras render one
-    after another.
+    `depths`, `tile`, `surfaceness` and `shading` do not apply, batched cameras render one
+    after another, and a chunk spans at most ~16 voxel slices (fewer slices per chunk when the
+    slices are far apart).
 
     `tf` is a TF module, a `TFTable` or an `IntegralTable` with as many dimensions as the volume
     has fields. Compiled once per static configuration; differentiable w.r.t. TF parameters and

@@ -176,6 +176,9 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     unit = 1.0 / jnp.abs(va)  # world length of one slice step along a ray
     forward = va > 0
     step = (nk - 1) / (n_s - 1)
+    # A chunk spans at most ~16 voxel slices: its window and slab buffer grow with the span
+    # (Marschner-Lobb 128^3, 32 slices, 256^2: 0.023 s with 4 slices per chunk, 0.043 s with 16)
+    chunk = max(2, min(chunk, int(round(16 / step))))
     ts = jnp.arange(n_s, dtype=dt)
     kpos = jnp.where(forward, ts * step, (nk - 1) - ts * step)  # front to back
     u0 = jnp.minimum(0.0, -(nk - 1) * s_i) - 1.0  # intermediate coordinate of pixel 0
