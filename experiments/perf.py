@@ -116,8 +116,8 @@ def skipping(res, n_slices, repeats, lines):
                                                      n_slices=n_slices, **kw))
 
         plain = mk(tile=None, skip_empty=False)
-        skip = mk(tile=32, skip_empty=True, chunk=8)
-        ert = mk(tile=32, skip_empty=True, chunk=8, early_termination=1e-3)
+        skip = mk(tile=64, skip_empty=True, chunk=8)
+        ert = mk(tile=64, skip_empty=True, chunk=8, early_termination=1e-3)
         a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
         tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
                        for f in (plain, skip, ert))
