@@ -49,7 +49,8 @@ def ct_scene():
     return vol, name
 
 
-def table1(res, n_slices, repeats, lines):
+def table1_scene(res):
+    """Table 1's scene (also the gradient section's): volume, 2-D TF, camera, name."""
     vol, name = ct_scene()
     if vol is None:
         vol, name = jaxvr.datasets.default_scene(n=64), "default scene (Marschner-Lobb 64^3)"
@@ -70,6 +71,11 @@ def table1(res, n_slices, repeats, lines):
     c = np.asarray(vol.center)
     cam = jaxvr.look_at(c + np.array([0.4, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
                         width=vol.diagonal * 0.8)
+    return vol, tf, cam, name
+
+
+def table1(res, n_slices, repeats, lines):
+    vol, tf, cam, name = table1_scene(res)
     lines += [f"### Paper Table 1: {n_slices} slices at {res}^2, 2-D TF, {name}", "",
               "| method | time per frame (s) | compile (s) | ratio to post "
               "| paper (Quadro FX 5600) |",
@@ -88,7 +94,6 @@ def table1(res, n_slices, repeats, lines):
                          f"{paper[m]} |")
             print(lines[-1], flush=True)
     lines.append("")
-    return vol, tf, cam
 
 
 def skipping(res, n_slices, repeats, lines):
@@ -198,12 +203,14 @@ def main():
              f"Machine: {platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform} "
              f"device(s), JAX {jax.__version__}. Times are the best of {args.repeats} runs after "
              "a first (compiling) run; compile time is that first run minus the best.", ""]
-    vol, tf, cam = table1(res, n, args.repeats, lines if "table1" in sections else [])
+    if "table1" in sections:
+        table1(res, n, args.repeats, lines)
     if "skipping" in sections:
         skipping(res // 2, int(n * 0.64), args.repeats, lines)
     if "specialisation" in sections:
         specialisation(res // 2, int(n * 0.64), args.repeats, lines)
     if "gradients" in sections:
+        vol, tf, cam, _ = table1_scene(res)
         gradients(vol, tf, cam, n, 1, lines)
     with open(args.out, "w") as fh:
         fh.write("\n".join(lines) + "\n")

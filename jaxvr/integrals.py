@@ -109,6 +109,16 @@ class IntegralTable(eqx.Module):
         )
         return (s - lo) * scale
 
+    def to_bin_planes(self, s: Float[Array, "*b F"]) -> list[Float[Array, "*b"]]:
+        """`to_bins` as a list of F arrays `(...)`, one per field (the renderer's form)."""
+        u = self.to_bins(s)
+        return [u[..., a] for a in range(self.ndim)]
+
+    @property
+    def lookup_channels(self) -> int:
+        """The table channels a lookup needs: 1 (the extinction) with `constant_colour`, else 4."""
+        return 1 if self.constant_colour else 4
+
 
 def _per_field(values, like: Array) -> Array:
     """Per-field constants `(F,)` shaped `(1, ..., 1, F)` to broadcast against `like` `(..., F)`."""
@@ -226,30 +236,35 @@ def box_integral(
     Returns `(..., 4)`: `Delta T` then `Delta K`.
     """
     table, ulo, uhi = _box_in_bins(tf, s_lo, s_hi, lookup)
-    f = table.ndim
     if lookup == "nearest":
-        ulo, uhi = _snap(table, ulo), _snap(table, uhi)
+        ulo = [_snap(x, r) for x, r in zip(ulo, table.shape, strict=True)]
+        uhi = [_snap(x, r) for x, r in zip(uhi, table.shape, strict=True)]
 
     def corner(c):
         return _multilinear(table.sat, jnp.stack(c, axis=-1))
 
-    return _inclusion_exclusion(corner, [ulo[..., a] for a in range(f)],
-                                [uhi[..., a] for a in range(f)], f)
+    return _inclusion_exclusion(corner, ulo, uhi, table.ndim)
 
 
 def _box_in_bins(tf, s_lo, s_hi, lookup: str):
-    """The integral table of `tf` and the box corners `(..., F)` in bin coordinates, after
-    checking the points' field axis and the lookup name (shared by the box functions)."""
+    """The integral table of `tf` and the box corners in bin coordinates (lists of F arrays
+    `(...)`), after `check_box` (shared by the box functions)."""
     table = _as_table(tf)
-    _check_points(table, s_lo, "s_lo")
-    _check_points(table, s_hi, "s_hi")
+    check_box(table, s_lo, s_hi, lookup)
+    return table, table.to_bin_planes(s_lo), table.to_bin_planes(s_hi)
+
+
+def check_box(table: IntegralTable, s_lo, s_hi, lookup: str, names=("s_lo", "s_hi")) -> None:
+    """Raise `ValueError` unless both box corners `(..., F)` have the table's F fields in their
+    last axis and `lookup` is one of `LOOKUPS`."""
+    _check_points(table, s_lo, names[0])
+    _check_points(table, s_hi, names[1])
     if lookup not in LOOKUPS:
         raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
-    return table, table.to_bins(s_lo), table.to_bins(s_hi)
 
 
-def _snap(table: IntegralTable, u):
-    r = _per_field(table.shape, u)
+def _snap(u, r: int):
+    """Bin coordinate `u` of one axis rounded to the nearest of the `r + 1` table corners."""
     return jnp.round(jnp.clip(u, 0, r))
 
 
@@ -282,10 +297,7 @@ def box_mean(
     `s_lo <= s_hi` is not required: each axis is sorted first.
     """
     table, u1, u2 = _box_in_bins(tf, s_lo, s_hi, lookup)
-    f = table.ndim
-    return jnp.stack(box_mean_planes(table, [u1[..., a] for a in range(f)],
-                                     [u2[..., a] for a in range(f)], lookup=lookup,
-                                     min_texel=min_texel), axis=-1)
+    return jnp.stack(box_mean_planes(table, u1, u2, lookup=lookup, min_texel=min_texel), axis=-1)
 
 
 def box_mean_planes(table: IntegralTable, u1: list, u2: list, *, lookup: str = "linear",
@@ -304,8 +316,8 @@ def box_mean_planes(table: IntegralTable, u1: list, u2: list, *, lookup: str = "
 def _box_mean_nearest(table: IntegralTable, ulo: list, uhi: list, min_texel: bool,
                       channels: int = 4):
     f = table.ndim
-    lo = [jnp.round(jnp.clip(x, 0, r)) for x, r in zip(ulo, table.shape, strict=True)]
-    hi = [jnp.round(jnp.clip(x, 0, r)) for x, r in zip(uhi, table.shape, strict=True)]
+    lo = [_snap(x, r) for x, r in zip(ulo, table.shape, strict=True)]
+    hi = [_snap(x, r) for x, r in zip(uhi, table.shape, strict=True)]
     if min_texel:
         lo = [jnp.minimum(x, r - 1) for x, r in zip(lo, table.shape, strict=True)]
         hi = [jnp.maximum(h, x + 1) for h, x in zip(hi, lo, strict=True)]
@@ -396,8 +408,7 @@ def point_value(
     _check_points(table, s, "s")
     if interpolation not in ("nearest", "linear"):
         raise ValueError(f"interpolation must be 'nearest' or 'linear', got {interpolation!r}")
-    u = table.to_bins(s)
-    return jnp.stack(point_value_planes(table, [u[..., a] for a in range(table.ndim)],
+    return jnp.stack(point_value_planes(table, table.to_bin_planes(s),
                                         interpolation=interpolation), axis=-1)
 
 

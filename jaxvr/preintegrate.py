@@ -27,7 +27,12 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._numerics import attenuated_length, opacity_from_depth, ratio
-from .integrals import LOOKUPS, IntegralTable, _as_table, _check_points, box_mean_planes
+from .integrals import (
+    IntegralTable,
+    _as_table,
+    box_mean_planes,
+    check_box,
+)
 from .tf.surfaceness import Surfaceness
 
 FORMULAS = ("kraus", "engel", "exact")
@@ -134,10 +139,7 @@ def preintegrate_box(
     _check_formula(formula, ("kraus", "engel"))
     table = _as_table(tf)
     s_min, s_max = jnp.asarray(s_min), jnp.asarray(s_max)
-    _check_points(table, s_min, "s_min")
-    _check_points(table, s_max, "s_max")
-    if lookup not in LOOKUPS:
-        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    check_box(table, s_min, s_max, lookup, names=("s_min", "s_max"))
     rgb, alpha = preintegrate_box_planes(
         table, s_min, s_max, d, formula=formula, eps_abs=absolute_eps(eps, table, s_min.dtype),
         lookup=lookup, min_texel=min_texel, surfaceness=surfaceness, gradient=gradient)
@@ -148,11 +150,8 @@ def preintegrate_box_planes(table: IntegralTable, s_min, s_max, d, *, formula, e
                             min_texel, surfaceness=None, gradient=None):
     """`preintegrate_box` for the renderer: the same arguments (`table` an `IntegralTable`,
     `eps_abs` absolute), the colour as separate planes: `((r, g, b), alpha)`, arrays `(...)`."""
-    f = table.ndim
-    u1, u2 = table.to_bins(s_min), table.to_bins(s_max)
-    mean = box_mean_planes(table, [u1[..., a] for a in range(f)], [u2[..., a] for a in range(f)],
-                           lookup=lookup, min_texel=min_texel,
-                           channels=1 if table.constant_colour else 4)
+    mean = box_mean_planes(table, table.to_bin_planes(s_min), table.to_bin_planes(s_max),
+                           lookup=lookup, min_texel=min_texel, channels=table.lookup_channels)
     dt = mean[0].dtype
     d_eff = _optical_scale(d, 0.5 * (s_min + s_max), surfaceness, gradient, dt)
     d_eff = jnp.broadcast_to(d_eff, mean[0].shape)
@@ -203,12 +202,9 @@ def preintegrate(
     _check_formula(formula)
     table = _as_table(tf)
     s_front, s_back = jnp.asarray(s_front), jnp.asarray(s_back)
-    _check_points(table, s_front, "s_front")
-    _check_points(table, s_back, "s_back")
+    check_box(table, s_front, s_back, lookup, names=("s_front", "s_back"))
     if s_front.shape != s_back.shape:
         raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
-    if lookup not in LOOKUPS:
-        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
     if formula != "exact":
         return preintegrate_box(
             table, jnp.minimum(s_front, s_back), jnp.maximum(s_front, s_back), d,

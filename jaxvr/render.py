@@ -467,10 +467,9 @@ def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, looku
     with the eye-space gradient `grad` `(H, W, F, 3)` (or None) for surfaceness and shading.
     `d` `(H, W)`: the slab's length along each pixel's ray. Shared by both slicings."""
     if method == "post":
-        u = table.to_bins(cur)
-        mean = point_value_planes(table, [u[..., a] for a in range(table.ndim)],
+        mean = point_value_planes(table, table.to_bin_planes(cur),
                                   interpolation="nearest" if lookup == "nearest" else "linear",
-                                  channels=1 if table.constant_colour else 4)
+                                  channels=table.lookup_channels)
         return colour_planes(mean[0], colour_means(table, mean), d, formula="kraus",
                              eps_abs=eps_abs)
     if method == "segment" and formula == "exact":
