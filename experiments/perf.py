@@ -18,6 +18,7 @@ Run: python experiments/perf.py [--small] [--out docs/perf.md]
 
 import argparse
 import platform
+import sys
 import time
 
 import jax
@@ -96,6 +97,27 @@ def table1(res, n_slices, repeats, lines):
     lines.append("")
 
 
+def work_fractions(vol, tf, cam, n_slices, *, tile, chunk):
+    """What empty-space skipping could skip, for the frustum method: the fraction of samples
+    (pixel centres x slices) whose TF bin has extinction (the floor: a per-sample skipper's
+    work), and the fraction of (tile, chunk) pairs the renderer computes (`_active_chunks`:
+    bricks of 8^3 voxels, 2-pixel margins)."""
+    r = sys.modules["jaxvr.render"]
+    table = jaxvr.integral_table(tf)
+    depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
+    org, drc = (x.astype(vol.dtype) for x in cam.rays(corners=False))
+    nonempty = 0.0
+    for z in depths:
+        tau = jaxvr.point_value(table, vol.sample(org + z * drc))[..., 0]
+        nonempty += float(jnp.mean(tau > 0)) / depths.shape[0]
+    _, _, z0, z1 = r._chunked_slabs(depths, "frustum", chunk)
+    h, w = cam.image_size
+    n_ty, n_tx = -(-h // tile), -(-w // tile)
+    active = r._active_chunks(vol, table, cam, tile, n_ty, n_tx, jnp.min(z0, 1), jnp.max(z1, 1),
+                              vol.dtype)
+    return nonempty, float(jnp.mean(active))
+
+
 def skipping(res, n_slices, repeats, lines):
     vol, name = ct_scene()
     if vol is None:
@@ -110,8 +132,9 @@ def skipping(res, n_slices, repeats, lines):
                         width=vol.diagonal * 0.85)
     lines += [f"### Skipping: {name}, frustum, {res}^2, {n_slices} slices", "",
               "| TF | plain (s) | + empty-space skipping (s) | speed-up | max diff "
-              "| + early termination 1e-3 (s) | speed-up | max diff |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| + early termination 1e-3 (s) | speed-up | max diff | non-empty samples "
+              "| active (tile, chunk) pairs |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for tname, tau in (("bone", bone), ("skin + bone", bone + skin)):
         tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
                                    domain=[(0, 1)], parameterization="bounded")
@@ -126,11 +149,17 @@ def skipping(res, n_slices, repeats, lines):
         a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
         tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
                        for f in (plain, skip, ert))
+        samples, pairs = work_fractions(vol, tf, cam, n_slices, tile=64, chunk=8)
         lines.append(f"| {tname} | {tp:.3f} | {tsk:.3f} | {tp / tsk:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - b))):.1e} | {te:.3f} | {tp / te:.2f}x | "
-                     f"{float(jnp.max(jnp.abs(a - e))):.1e} |")
+                     f"{float(jnp.max(jnp.abs(a - e))):.1e} | {samples:.3f} | {pairs:.3f} |")
         print(lines[-1], flush=True)
-    lines.append("")
+    lines += ["", "Non-empty samples: the fraction of (pixel, slice) samples whose TF bin has "
+              "extinction, the work a per-sample skipper would do. Active pairs: the fraction "
+              "of (64-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is active "
+              "when a brick of 8^3 voxels with TF mass meets it); the rest cost the 2 slices a "
+              "skipped chunk samples to keep its buffers. Skipping cannot beat 1 / active pairs "
+              "over the same tiled renderer, whatever a chunk costs.", ""]
 
 
 def specialisation(res, n_slices, repeats, lines):

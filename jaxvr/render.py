@@ -285,6 +285,28 @@ def _tiles(x, ts, n_ty, n_tx, corners):
     return t.reshape(n_ty * n_tx, ts + e, ts + e, *x.shape[2:])
 
 
+def _chunked_slabs(depths, method: str, chunk: int):
+    """The slabs of every step in chunks, each `(C, K)`: sample depth `z` (the back end; post:
+    the slab's centre), the next step's `z_next`, and the slab `[z0, z1]`, from slice depths
+    `(S,)`. Padded steps are empty slabs `[z_last, z_last]`."""
+    if method == "post":
+        mids = 0.5 * (depths[1:] + depths[:-1])
+        first = depths[:1] - 0.5 * (depths[1:2] - depths[:1])
+        last = depths[-1:] + 0.5 * (depths[-1:] - depths[-2:-1])
+        z0s, z1s, zs = jnp.concatenate([first, mids]), jnp.concatenate([mids, last]), depths
+    else:
+        z0s, z1s, zs = depths[:-1], depths[1:], depths[1:]
+    n_steps = zs.shape[0]
+    n_chunks = -(-n_steps // chunk)
+    pad = n_chunks * chunk - n_steps
+    if pad:
+        tail = jnp.broadcast_to(z1s[-1:], (pad,))
+        zs, z0s, z1s = (jnp.concatenate([x, tail]) for x in (zs, z0s, z1s))
+    zs_c, z0_c, z1_c = (x.reshape(n_chunks, chunk) for x in (zs, z0s, z1s))
+    zn_c = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
+    return zs_c, zn_c, z0_c, z1_c
+
+
 def _render_single(
     volume: Volume, table: IntegralTable, camera: Camera, depths, *, method, formula, eps,
     lookup, min_texel, surfaceness, shading, chunk, tile, skip_empty, early_termination,
@@ -308,22 +330,8 @@ def _render_single(
     eps_abs = absolute_eps(eps, table, dt)
     pixel = camera.pixel_size.astype(dt)
 
-    # the slabs of every step: [z0, z1], sampled at z (the back end; post: the slab's centre)
-    if method == "post":
-        mids = 0.5 * (depths[1:] + depths[:-1])
-        first = depths[:1] - 0.5 * (depths[1:2] - depths[:1])
-        last = depths[-1:] + 0.5 * (depths[-1:] - depths[-2:-1])
-        z0s, z1s, zs = jnp.concatenate([first, mids]), jnp.concatenate([mids, last]), depths
-    else:
-        z0s, z1s, zs = depths[:-1], depths[1:], depths[1:]
-    n_steps = zs.shape[0]
-    n_chunks = -(-n_steps // chunk)
-    pad = n_chunks * chunk - n_steps
-    if pad:  # padded steps are empty slabs [z_last, z_last]
-        tail = jnp.broadcast_to(z1s[-1:], (pad,))
-        zs, z0s, z1s = (jnp.concatenate([x, tail]) for x in (zs, z0s, z1s))
-    zs_c, z0_c, z1_c = (x.reshape(n_chunks, chunk) for x in (zs, z0s, z1s))
-    zn_c = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
+    zs_c, zn_c, z0_c, z1_c = _chunked_slabs(depths, method, chunk)
+    n_chunks = zs_c.shape[0]
     n_tiles = n_ty * n_tx
     if skip_empty:
         active = _active_chunks(volume, table, camera, ts, n_ty, n_tx, jnp.min(z0_c, 1),

@@ -11,14 +11,30 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
-@pytest.fixture(autouse=True, scope="module")
+def _mapped_regions() -> int:
+    """Memory regions this process maps now (Linux; 0 where /proc is absent)."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+# Linux allows 65530 regions per process by default (vm.max_map_count). Freed below this, a
+# test that compiles ~100 programs (~200-250 regions each) still fits under the limit.
+_MAX_REGIONS = 30_000
+
+
+@pytest.fixture(autouse=True)
 def _free_compiled_programs():
-    """Free each test module's compiled programs when it ends. XLA's CPU backend maps about 200
-    memory regions per compiled program and Linux allows 65530 per process by default
-    (vm.max_map_count): the whole suite in one process, keeping every program, crashed in
-    XLA's compiler ("LLVM compilation error: Cannot allocate memory", then a segfault)."""
+    """Free the compiled programs once the process maps many memory regions. XLA's CPU backend
+    maps about 200 memory regions per compiled program: the whole suite in one process, keeping
+    every program, crashed in XLA's compiler ("LLVM compilation error: Cannot allocate memory",
+    then a segfault). Freeing only when needed (not after every module) keeps the programs that
+    later modules share, so they are not compiled again."""
     yield
-    jax.clear_caches()
+    if _mapped_regions() > _MAX_REGIONS:
+        jax.clear_caches()
 
 
 @pytest.fixture
