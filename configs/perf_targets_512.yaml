@@ -1,13 +1,14 @@
-# Issue 7's matched-error targets at the issue's image size, 512^2, on Marschner-Lobb 128^3 with
-# a 1-D TF (every peer renders it): jaxvr's methods with view-aligned and object-aligned slices
-# against the plain JAX ray marcher, VolPack and VTK. The CT head is left to the 256^2 run
-# (configs/perf_targets.yaml): its float64 reference at 512^2 takes over an hour here.
-# Tables: docs/perf-targets.md.
+# Issue 7's matched-error targets at the issue's image size, 512^2: configs/perf_targets.yaml's
+# sweep (jaxvr's methods with view-aligned and object-aligned slices against the plain JAX ray
+# marcher, VolPack and VTK) on Marschner-Lobb 128^3 with a 1-D TF (every peer renders it) and
+# the CT head (4x downsampled, 2-D TF). The float64 references take most of the time (about
+# 4 min for Marschner-Lobb, 14 min for the CT head here). Tables: docs/perf-targets.md.
 kind: time_vs_error
 name: perf_targets_512
 time_vs_error:
   scenes:
     - {name: marschner_lobb, size: 128, image_size: 512, tf_resolution: 128}
+    - {name: ct_head, downsample: 4, image_size: 512, tf_resolution: 64}
   methods: [post, segment, frustum]
   formulas: [kraus]
   lookups: [linear]
