@@ -163,6 +163,8 @@ def colour_means(table: IntegralTable, mean: tuple) -> list:
     """The three `mean tau*c` planes from the looked-up means `mean` (4 planes; 1 plane, the
     extinction, when `table.constant_colour`: then `mean tau*c = colour * mean tau`)."""
     if table.constant_colour:
+        # loop-invariant: XLA computes this argmax once, outside the renderer's slice loops
+        # (seen in the optimised HLO of a view-aligned post render)
         c = table.colour().astype(mean[0].dtype)
         return [mean[0] * c[k] for k in range(3)]
     return list(mean[1:])
