@@ -160,6 +160,29 @@ def skipping(res, n_slices, repeats, lines):
               "when a brick of 8^3 voxels with TF mass meets it); the rest cost the 2 slices a "
               "skipped chunk samples to keep its buffers. Skipping cannot beat 1 / active pairs "
               "over the same tiled renderer, whatever a chunk costs.", ""]
+    tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname)
+
+
+def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname):
+    """The tile size's trade: smaller tiles skip more (fewer active pairs) but each tile costs a
+    fixed overhead per chunk on this backend (the last TF of the skipping section)."""
+    lines += [f"Tile sizes ({tname} TF, 8-slice chunks):", "",
+              "| tile (px) | tiled, no skipping (s) | tiled + skipping (s) | active pairs |",
+              "|---|---|---|---|"]
+    for ts in (None, 128, 64, 32):
+        times = []
+        for skip in (False, True):
+            f = jax.jit(lambda v, t, ts=ts, skip=skip: jaxvr.render(
+                v, t, cam, method="frustum", n_slices=n_slices, tile=ts, skip_empty=skip,
+                chunk=8))
+            times.append(best_time(lambda f=f: f(vol, tf), repeats)[0])
+        pairs = work_fractions(vol, tf, cam, n_slices, tile=ts or max(cam.image_size),
+                               chunk=8)[1]
+        lines.append(f"| {ts or 'one tile'} | {times[0]:.3f} | {times[1]:.3f} | {pairs:.3f} |")
+        print(lines[-1], flush=True)
+    lines += ["", "Smaller tiles skip more (fewer active pairs), but each tile costs a fixed "
+              "overhead per chunk (XLA on CPU runs small arrays at a fixed cost per kernel), "
+              "which eats what the finer skipping saves below 64 pixels, the default.", ""]
 
 
 def specialisation(res, n_slices, repeats, lines):
