@@ -97,11 +97,9 @@ def table1(res, n_slices, repeats, lines):
     lines.append("")
 
 
-def work_fractions(vol, tf, cam, n_slices, *, tile, chunk):
-    """What empty-space skipping could skip, for the frustum method: the fraction of samples
-    (pixel centres x slices) whose TF bin has extinction (the floor: a per-sample skipper's
-    work), and the fraction of (tile, chunk) pairs the renderer computes (`_active_chunks`:
-    bricks of 8^3 voxels, 2-pixel margins)."""
+def nonempty_samples(vol, tf, cam, n_slices):
+    """The fraction of samples (pixel centres x slices) whose TF bin has extinction: the work a
+    per-sample skipper would do, the floor for empty-space skipping."""
     r = sys.modules["jaxvr.render"]
     table = jaxvr.integral_table(tf)
     depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
@@ -110,12 +108,21 @@ def work_fractions(vol, tf, cam, n_slices, *, tile, chunk):
     for z in depths:
         tau = jaxvr.point_value(table, vol.sample(org + z * drc))[..., 0]
         nonempty += float(jnp.mean(tau > 0)) / depths.shape[0]
+    return nonempty
+
+
+def active_pairs(vol, tf, cam, n_slices, *, tile, chunk):
+    """The fraction of (tile, chunk) pairs the frustum renderer computes with empty-space
+    skipping (`_active_chunks`: bricks of 8^3 voxels, 2-pixel margins)."""
+    r = sys.modules["jaxvr.render"]
+    table = jaxvr.integral_table(tf)
+    depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
     _, _, z0, z1 = r._chunked_slabs(depths, "frustum", chunk)
     h, w = cam.image_size
     n_ty, n_tx = -(-h // tile), -(-w // tile)
     active = r._active_chunks(vol, table, cam, tile, n_ty, n_tx, jnp.min(z0, 1), jnp.max(z1, 1),
                               vol.dtype)
-    return nonempty, float(jnp.mean(active))
+    return float(jnp.mean(active))
 
 
 def skipping(res, n_slices, repeats, lines):
@@ -149,7 +156,8 @@ def skipping(res, n_slices, repeats, lines):
         a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
         tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
                        for f in (plain, skip, ert))
-        samples, pairs = work_fractions(vol, tf, cam, n_slices, tile=64, chunk=8)
+        samples = nonempty_samples(vol, tf, cam, n_slices)
+        pairs = active_pairs(vol, tf, cam, n_slices, tile=64, chunk=8)
         lines.append(f"| {tname} | {tp:.3f} | {tsk:.3f} | {tp / tsk:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - b))):.1e} | {te:.3f} | {tp / te:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - e))):.1e} | {samples:.3f} | {pairs:.3f} |")
@@ -176,8 +184,7 @@ def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname):
                 v, t, cam, method="frustum", n_slices=n_slices, tile=ts, skip_empty=skip,
                 chunk=8))
             times.append(best_time(lambda f=f: f(vol, tf), repeats)[0])
-        pairs = work_fractions(vol, tf, cam, n_slices, tile=ts or max(cam.image_size),
-                               chunk=8)[1]
+        pairs = active_pairs(vol, tf, cam, n_slices, tile=ts or max(cam.image_size), chunk=8)
         lines.append(f"| {ts or 'one tile'} | {times[0]:.3f} | {times[1]:.3f} | {pairs:.3f} |")
         print(lines[-1], flush=True)
     lines += ["", "Smaller tiles skip more (fewer active pairs), but each tile costs a fixed "
