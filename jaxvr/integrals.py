@@ -172,16 +172,14 @@ def _gather(arr: Array, idx: list) -> Array:
 
 
 def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
-    """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays: the renderer keeps
-    channels apart, since XLA on CPU computes with a channel-last `(..., 4)` array and its
-    broadcasts several times slower than with four separate planes. 1-D tables: one gather per
-    channel (view-aligned post 1.6x faster than splitting gathered rows, measured at 256^2);
-    2-D and 3-D: one gather of whole rows, then split (their 4^F corner reads per box would
-    otherwise make 4x the gathers to compile -- minutes for the higher-order gradient tests)."""
-    if len(idx) == 1:
-        return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
-    rows = arr[tuple(idx)]
-    return tuple(rows[..., c] for c in range(arr.shape[-1]))
+    """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays, one scalar gather per
+    channel: the renderer keeps channels apart, since XLA on CPU computes with a channel-last
+    `(..., 4)` array and its broadcasts several times slower than with four separate planes, and
+    XLA on CPU fuses a scalar gather into the loop that consumes it but copies a gathered row
+    out element by element (16 reads of 4-channel rows took 1.8x as long as the 64 scalar reads;
+    the 2-D frustum renders 1.6x (view) and 2.2x (object slicing) faster, images bit-equal;
+    numbers in docs/perf.md)."""
+    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
 
 
 def _axpy(out, w, planes):
