@@ -11,7 +11,12 @@ reported in ns per sample (per pixel and slice):
    extinction alone (what a constant-colour TF needs);
 3. sampling a volume slice at a constant sub-voxel offset (shear-warp): one window blended
    through static sub-slices, vs 8 dynamic windows each weighted by a scalar;
-4. a trilinear sample at arbitrary points (view-aligned slicing): 8 gathers.
+4. a trilinear sample at arbitrary points (view-aligned slicing): 8 gathers;
+5. the 16 reads of a 2-D box mean (4 channels each, a 65 x 65 x 4 table passed in as an
+   argument, as the renderer's is): gathered as 4-channel rows and split, or as one scalar
+   gather per channel (64 in all);
+6. the transpose of those reads, the scatter-add of a cotangent into the table (what a TF
+   gradient pays): one 4-channel row scatter per read, or one scalar scatter per channel.
 
 Run: python experiments/microbench.py
 """
@@ -129,6 +134,56 @@ def trilinear(volume, points, direction):
     return [("trilinear sample at arbitrary points (8 gathers)", f)]
 
 
+def table_reads(x, table):
+    r = table.shape[0] - 1
+
+    def indices(k):
+        u = ((x + 0.01 * k) % 1.0) * (r - 4)
+        i = jnp.floor(u).astype(jnp.int32)
+        return i, (i + 2) % (r - 3)
+
+    def reads(split):
+        def f(x, table):
+            def step(acc, k):
+                i, j = indices(k)
+                for di in range(4):
+                    for dj in range(4):
+                        acc = tuple(a + v for a, v in zip(acc, split(table, i + di, j + dj),
+                                                          strict=True))
+                return acc, None
+            return scan(step, (jnp.zeros_like(x),) * 4)
+        return f
+
+    def rows(t, i, j):
+        row = t[i, j]
+        return [row[..., c] for c in range(4)]
+
+    def scalars(t, i, j):
+        return [t[..., c][i, j] for c in range(4)]
+
+    def scatters(row):
+        def f(x, table):
+            def step(acc, k):
+                i, j = indices(k)
+                g = [x * (c + 1.0) for c in range(4)]
+                for di in range(4):
+                    for dj in range(4):
+                        if row:
+                            acc = acc.at[i + di, j + dj].add(jnp.stack(g, -1))
+                        else:
+                            acc = tuple(a.at[i + di, j + dj].add(v)
+                                        for a, v in zip(acc, g, strict=True))
+                return acc, None
+            init = jnp.zeros_like(table) if row else (jnp.zeros_like(table[..., 0]),) * 4
+            return scan(step, init)
+        return f
+
+    return [("2-D box, 16 reads of 4-channel rows", reads(rows)),
+            ("2-D box, 64 scalar reads (one gather per channel)", reads(scalars)),
+            ("2-D box transpose, 16 row scatter-adds", scatters(True)),
+            ("2-D box transpose, 64 scalar scatter-adds", scatters(False))]
+
+
 def main():
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.uniform(size=(NU, NV)), jnp.float32)
@@ -144,6 +199,8 @@ def main():
     rows += [(n, f, (x,)) for n, f in lookups(x, table)]
     rows += [(n, f, (slab,)) for n, f in sampling(slab)]
     rows += [(n, f, (volume,)) for n, f in trilinear(volume, points, direction)]
+    table2 = jnp.asarray(rng.uniform(size=(65, 65, 4)), jnp.float32)
+    rows += [(n, f, (x, table2)) for n, f in table_reads(x, table2)]
     for name, f, args in rows:
         print(f"| {name} | {best(jax.jit(f), *args):.2f} |", flush=True)
 

@@ -174,11 +174,10 @@ def _gather(arr: Array, idx: list) -> Array:
 def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays, one scalar gather per
     channel: the renderer keeps channels apart, since XLA on CPU computes with a channel-last
-    `(..., 4)` array and its broadcasts several times slower than with four separate planes, and
-    XLA on CPU fuses a scalar gather into the loop that consumes it but copies a gathered row
-    out element by element (16 reads of 4-channel rows took 1.8x as long as the 64 scalar reads;
-    the 2-D frustum renders 1.6x (view) and 2.2x (object slicing) faster, images bit-equal;
-    numbers in docs/perf.md)."""
+    `(..., 4)` array and its broadcasts several times slower than with four separate planes; and
+    XLA on CPU fuses scalar gathers into the loop that consumes them, while a gather of whole
+    rows becomes a kernel of its own whose result goes through memory (2-D frustum 1.8x faster
+    view-aligned, 2.2x object-aligned in Table 1, images bit-equal; docs/per-sample.md)."""
     return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
 
 
