@@ -176,7 +176,7 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     channel: the renderer keeps channels apart, since XLA on CPU computes with a channel-last
     `(..., 4)` array and its broadcasts several times slower than with four separate planes; and
     XLA on CPU fuses scalar gathers into the loop that consumes them, while a gather of whole
-    rows becomes a kernel of its own whose result goes through memory (2-D frustum 1.8x faster
+    rows becomes a kernel of its own whose result goes through memory (2-D frustum 1.75x faster
     view-aligned, 2.2x object-aligned in Table 1, images bit-equal; docs/per-sample.md)."""
     return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
 
