@@ -200,12 +200,14 @@ def _brick_ranges(volume: Volume):
 
     def blocks(x, reduce, combine):
         # separable over the 3 axes: per axis, the blocks [8 b, 8 b + 8] of 9 voxels are the
-        # blocks of 8 (a reshape) combined with the next block's first voxel; one pass per axis
-        # (XLA's reduce_window over 9^3 windows took 10 ms for a 128^3 volume)
+        # blocks of 8 (a reshape of that axis in place) combined with the next block's first
+        # voxel; one pass per axis (XLA's reduce_window over 9^3 windows took 10 ms for a 128^3
+        # volume, moving each axis last first 5.3 ms, this 3.8 ms)
         for axis, b in zip((1, 2, 3), nb, strict=True):
-            x = jnp.moveaxis(x, axis, -1)
-            body = x[..., : b * BRICK].reshape(*x.shape[:-1], b, BRICK)
-            x = jnp.moveaxis(combine(reduce(body, axis=-1), x[..., BRICK::BRICK]), -1, axis)
+            head = (slice(None),) * axis
+            body = x[(*head, slice(0, b * BRICK))]
+            body = body.reshape(x.shape[:axis] + (b, BRICK) + x.shape[axis + 1:])
+            x = combine(reduce(body, axis=axis + 1), x[(*head, slice(BRICK, None, BRICK))])
         return x
 
     hi = blocks(fp, jnp.max, jnp.maximum)
