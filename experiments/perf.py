@@ -17,7 +17,9 @@ Run: python experiments/perf.py [--small] [--out docs/perf.md]
 """
 
 import argparse
+import os
 import platform
+import subprocess
 import sys
 import time
 
@@ -247,13 +249,17 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
     lines.append("")
 
 
+ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--small", action="store_true", help="128^2, 64 slices (a quick check)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", default="docs/perf.md")
-    ap.add_argument("--sections", default="table1,skipping,specialisation,gradients",
-                    help="comma-separated subset to run (all by default)")
+    ap.add_argument("--sections", default=",".join(ALL_SECTIONS),
+                    help="comma-separated subset to run (all by default); the other sections "
+                         "of an existing --out file are kept")
     args = ap.parse_args()
     sections = set(args.sections.split(","))
     res, n = (128, 64) if args.small else (512, 300)
@@ -271,9 +277,48 @@ def main():
     if "gradients" in sections:
         vol, tf, cam, _ = table1_scene(res)
         gradients(vol, tf, cam, n, 1, lines)
-    with open(args.out, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    commit = _commit()
+    lines = [f"{x} (at {commit})" if x.startswith("### ") else x for x in lines]
+    text = "\n".join(lines) + "\n"
+    if sections != set(ALL_SECTIONS) and os.path.exists(args.out):
+        with open(args.out) as fh:
+            text = merge_sections(fh.read(), text)
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, args.out)
     print(f"wrote {args.out}")
+
+
+def _commit() -> str:
+    """The checkout's short commit, `+` when it has uncommitted changes (`?` outside git)."""
+    try:
+        here = os.path.dirname(os.path.abspath(__file__))
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, capture_output=True, text=True).stdout.strip()
+        return rev + ("+" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+
+
+def merge_sections(old: str, new: str) -> str:
+    """`old` with each `### ` section that `new` has replaced by `new`'s (matched on the header
+    up to its first `:`), and `new`'s preamble: a run of some sections updates only those."""
+    def split(text):
+        pre, secs, cur = [], {}, None
+        for line in text.splitlines():
+            if line.startswith("### "):
+                cur = line.split(":")[0]
+                secs[cur] = []
+            (secs[cur] if cur else pre).append(line)
+        return pre, secs
+    _, old_secs = split(old)
+    pre, new_secs = split(new)
+    merged = {k: new_secs.get(k, v) for k, v in old_secs.items()}
+    merged.update({k: v for k, v in new_secs.items() if k not in merged})
+    return "\n".join(pre + [line for sec in merged.values() for line in sec]) + "\n"
 
 
 if __name__ == "__main__":

@@ -177,8 +177,26 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     `(..., 4)` array and its broadcasts several times slower than with four separate planes; and
     XLA on CPU fuses scalar gathers into the loop that consumes them, while a gather of whole
     rows becomes a kernel of its own whose result goes through memory (2-D frustum 1.75x faster
-    view-aligned, 2.2x object-aligned in Table 1, images bit-equal; docs/per-sample.md)."""
-    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
+    view-aligned, 2.2x object-aligned in Table 1, images bit-equal; docs/per-sample.md).
+
+    Derivatives take the other layout (`_gather_planes_rows`): the tangent reads whole rows, so
+    that reverse mode, the tangent's transpose, scatter-adds one row per read instead of one
+    scalar per channel (a TF gradient 11-17% faster, docs/per-sample.md)."""
+    if arr.shape[-1] == 1:
+        return (arr[..., 0][tuple(idx)],)
+    return _gather_planes_rows(arr, tuple(idx))
+
+
+@jax.custom_jvp
+def _gather_planes_rows(arr: Array, idx: tuple) -> tuple[Array, ...]:
+    return tuple(arr[..., c][idx] for c in range(arr.shape[-1]))
+
+
+@_gather_planes_rows.defjvp
+def _gather_planes_rows_jvp(primals, tangents):
+    arr, idx = primals
+    rows = tangents[0][idx]  # (..., C): one row gather, transposed to one row scatter-add
+    return _gather_planes_rows(arr, idx), tuple(rows[..., c] for c in range(arr.shape[-1]))
 
 
 def _axpy(out, w, planes):
