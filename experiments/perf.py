@@ -229,11 +229,20 @@ def specialisation(res, n_slices, repeats, lines):
     lines.append("")
 
 
+def _scalar_planes(arr, idx):
+    """`integrals._gather_planes` without its derivative rule: tangents read one scalar per
+    channel, so the backward scatter-adds one scalar per channel and read (the comparison)."""
+    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
+
+
 def gradients(vol, tf, cam, n_slices, repeats, lines):
     lines += [f"### Gradient of a loss w.r.t. the 2-D TF: frustum, {cam.image_size[0]}^2, "
               f"{n_slices} slices", "",
               "| checkpoint chunk | forward (s) | gradient (s) | gradient / forward "
-              "| XLA temp buffers of the gradient (GB) |", "|---|---|---|---|---|"]
+              "| XLA temp buffers of the gradient (GB) | gradient, scalar scatter-adds (s) "
+              "| row / scalar |", "|---|---|---|---|---|---|---|"]
+    integrals = sys.modules["jaxvr.integrals"]
+    rows_planes = integrals._gather_planes
     for chunk in (4, 16):
         def loss(tf, vol, chunk=chunk):
             return jnp.sum(jaxvr.render(vol, tf, cam, method="frustum", n_slices=n_slices,
@@ -244,9 +253,21 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         tg, _ = best_time(lambda grad=grad: grad(tf, vol), repeats)
         mem = grad.lower(tf, vol).compile().memory_analysis()
         temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 1e9
-        lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} |")
+        # the same gradient traced with scalar tangent reads (patched only while it compiles)
+        grad_s = jax.jit(jax.grad(lambda t, v, chunk=chunk: loss(t, v, chunk)))
+        integrals._gather_planes = _scalar_planes
+        try:
+            jax.block_until_ready(grad_s(tf, vol))
+        finally:
+            integrals._gather_planes = rows_planes
+        ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
+        lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} | "
+                     f"{ts:.3f} | {tg / ts:.2f} |")
         print(lines[-1], flush=True)
-    lines.append("")
+    lines += ["", "Derivatives read the tables by whole rows (`integrals._gather_planes`, a "
+              "`custom_jvp`), so the backward scatter-adds one row per read; the last columns "
+              "time the same gradient with scalar tangent reads, one scatter-add per channel.",
+              ""]
 
 
 ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")
@@ -276,7 +297,7 @@ def main():
         specialisation(res // 2, int(n * 0.64), args.repeats, lines)
     if "gradients" in sections:
         vol, tf, cam, _ = table1_scene(res)
-        gradients(vol, tf, cam, n, 1, lines)
+        gradients(vol, tf, cam, n, args.repeats, lines)
     commit = _commit()
     lines = [f"{x} (at {commit})" if x.startswith("### ") else x for x in lines]
     text = "\n".join(lines) + "\n"
