@@ -253,17 +253,16 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         tg, _ = best_time(lambda grad=grad: grad(tf, vol), repeats)
         mem = grad.lower(tf, vol).compile().memory_analysis()
         temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 1e9
-        # the same gradient traced with scalar tangent reads (patched only while it compiles;
-        # the caches cleared so that no jaxpr traced with the other reads is reused)
+        # the same gradient traced with scalar tangent reads (patched while it is timed; the
+        # caches cleared so that no jaxpr traced with the other reads is reused, either way)
         grad_s = jax.jit(jax.grad(lambda t, v, chunk=chunk: loss(t, v, chunk)))
         jax.clear_caches()
         integrals._gather_planes = _scalar_planes
         try:
-            jax.block_until_ready(grad_s(tf, vol))
+            ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
         finally:
             integrals._gather_planes = rows_planes
             jax.clear_caches()
-        ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
         lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} | "
                      f"{ts:.3f} | {tg / ts:.2f} |")
         print(lines[-1], flush=True)
