@@ -188,3 +188,32 @@ def test_bad_points_shape_raises():
         box_mean(g, jnp.zeros((5, 3), jnp.float32), jnp.zeros((5, 3), jnp.float32))
     with pytest.raises(ValueError, match="lookup must be one of"):
         box_mean(g, jnp.zeros((5, 2), jnp.float32), jnp.zeros((5, 2), jnp.float32), lookup="cubic")
+
+
+@pytest.mark.parametrize("shape", [(7, 4), (5, 3, 4)])
+def test_gather_planes_derivatives_match_plain_indexing(shape):
+    """`_gather_planes` (scalar reads forward, row reads in its derivative rule) has the value,
+    forward-mode and reverse-mode derivatives of plain per-channel indexing, repeated indices
+    (scatter-adds that collide) included."""
+    from jaxvr import integrals
+
+    rng = np.random.default_rng(3)
+    arr = jnp.asarray(rng.normal(size=shape), jnp.float64)
+    idx = [jnp.asarray(rng.integers(0, r, size=(6, 5)), jnp.int32) for r in shape[:-1]]
+    idx[0] = idx[0].at[0].set(idx[0][1])  # collisions
+    if len(idx) > 1:
+        idx[1] = idx[1].at[0].set(idx[1][1])
+    w = jnp.asarray(rng.normal(size=(shape[-1], 6, 5)), jnp.float64)
+
+    def f(g):
+        return lambda a: sum(jnp.sum(wc * p) for wc, p in zip(w, g(a, idx), strict=True))
+
+    def plain(a, ix):
+        return tuple(a[..., c][tuple(ix)] for c in range(a.shape[-1]))
+
+    ours, ref = f(integrals._gather_planes), f(plain)
+    v = jnp.asarray(rng.normal(size=shape), jnp.float64)
+    assert_close(ours(arr), ref(arr), rtol=1e-14)
+    assert_close(jax.jvp(ours, (arr,), (v,))[1], jax.jvp(ref, (arr,), (v,))[1], rtol=1e-13)
+    assert_close(jax.grad(ours)(arr), jax.grad(ref)(arr), rtol=1e-13, atol=1e-14)
+    assert_close(jax.jacfwd(jax.grad(ours))(arr), jax.jacfwd(jax.grad(ref))(arr), atol=1e-14)
