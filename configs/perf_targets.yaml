@@ -3,7 +3,7 @@
 # VTK's ray casters, at matched RMSE against the float64 reference. Marschner-Lobb 128^3 with a
 # 1-D TF (every peer can render it) and the CT head (2-D TF; VolPack and VTK's CPU caster have
 # no 2-D TFs). 256^2 images: the float64 reference of a 128^3 volume took 59 s at 256^2 on
-# 2 cores (4x the pixels at 512^2). About 9.5 minutes in all. Tables: docs/perf-targets.md.
+# 2 cores (4x the pixels at 512^2). About 8-9.5 minutes in all. Tables: docs/perf-targets.md.
 kind: time_vs_error
 name: perf_targets
 time_vs_error:
