@@ -181,7 +181,7 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
 
     Derivatives take the other layout (`_gather_planes_rows`): the tangent reads whole rows, so
     that reverse mode, the tangent's transpose, scatter-adds one row per read instead of one
-    scalar per channel (a TF gradient 11-17% faster, docs/per-sample.md)."""
+    scalar per channel (a 2-D TF's gradient in 0.83-0.85x the time, docs/per-sample.md)."""
     if arr.shape[-1] == 1:
         return (arr[..., 0][tuple(idx)],)
     return _gather_planes_rows(arr, tuple(idx))
@@ -189,6 +189,8 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
 
 @jax.custom_jvp
 def _gather_planes_rows(arr: Array, idx: tuple) -> tuple[Array, ...]:
+    """`_gather_planes` for `C > 1` channels: `C` arrays `(...)` of scalar reads; its tangent
+    reads rows `(..., C)` of the tangent table (the derivative rule below)."""
     return tuple(arr[..., c][idx] for c in range(arr.shape[-1]))
 
 
