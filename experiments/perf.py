@@ -229,12 +229,6 @@ def specialisation(res, n_slices, repeats, lines):
     lines.append("")
 
 
-def _scalar_planes(arr, idx):
-    """`integrals._gather_planes` without its derivative rule: tangents read one scalar per
-    channel, so the backward scatter-adds one scalar per channel and read (the comparison)."""
-    return tuple(arr[..., c][tuple(idx)] for c in range(arr.shape[-1]))
-
-
 def gradients(vol, tf, cam, n_slices, repeats, lines):
     lines += [f"### Gradient of a loss w.r.t. the 2-D TF: frustum, {cam.image_size[0]}^2, "
               f"{n_slices} slices", "",
@@ -255,9 +249,10 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 1e9
         # the same gradient traced with scalar tangent reads (patched while it is timed; the
         # caches cleared so that no jaxpr traced with the other reads is reused, either way)
-        grad_s = jax.jit(jax.grad(lambda t, v, chunk=chunk: loss(t, v, chunk)))
+        # (`_scalar_reads`: the same reads without the derivative rule)
+        grad_s = jax.jit(jax.grad(loss))
         jax.clear_caches()
-        integrals._gather_planes = _scalar_planes
+        integrals._gather_planes = lambda arr, idx: integrals._scalar_reads(arr, tuple(idx))
         try:
             ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
         finally:

@@ -182,23 +182,23 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     Derivatives take the other layout (`_gather_planes_rows`): the tangent reads whole rows, so
     that reverse mode, the tangent's transpose, scatter-adds one row per read instead of one
     scalar per channel (a 2-D TF's gradient in 0.83-0.85x the time, docs/per-sample.md)."""
-    if arr.shape[-1] == 1:
-        return (arr[..., 0][tuple(idx)],)
     return _gather_planes_rows(arr, tuple(idx))
 
 
-@jax.custom_jvp
-def _gather_planes_rows(arr: Array, idx: tuple) -> tuple[Array, ...]:
-    """`_gather_planes` for `C > 1` channels: `C` arrays `(...)` of scalar reads; its tangent
-    reads rows `(..., C)` of the tangent table (the derivative rule below)."""
+def _scalar_reads(arr: Array, idx: tuple) -> tuple[Array, ...]:
+    """`arr[idx_1, ..., idx_F, c]` for each channel `c`: `C` arrays `(...)`, one scalar gather
+    each (differentiated as such when called directly)."""
     return tuple(arr[..., c][idx] for c in range(arr.shape[-1]))
+
+
+_gather_planes_rows = jax.custom_jvp(_scalar_reads)
 
 
 @_gather_planes_rows.defjvp
 def _gather_planes_rows_jvp(primals, tangents):
     arr, idx = primals
     rows = tangents[0][idx]  # (..., C): one row gather, transposed to one row scatter-add
-    return _gather_planes_rows(arr, idx), tuple(rows[..., c] for c in range(arr.shape[-1]))
+    return _scalar_reads(arr, idx), tuple(rows[..., c] for c in range(arr.shape[-1]))
 
 
 def _axpy(out, w, planes):
