@@ -261,10 +261,10 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} | "
                      f"{ts:.3f} | {tg / ts:.2f} |")
         print(lines[-1], flush=True)
-    lines += ["", "Derivatives read the tables by whole rows (`integrals._gather_planes`, a "
-              "`custom_jvp`), so the backward scatter-adds one row per read; the last columns "
-              "time the same gradient with scalar tangent reads, one scatter-add per channel.",
-              ""]
+    lines += ["", "Derivatives read the tables by whole rows (`integrals._gather_planes`, "
+              "through a `custom_jvp`), so the backward scatter-adds one row per read; the last "
+              "columns time the same gradient with scalar tangent reads, one scatter-add per "
+              "channel.", ""]
 
 
 ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")
