@@ -195,23 +195,36 @@ def _brick_ranges(volume: Volume):
     f = jax.lax.stop_gradient(volume.fields)
     nz, ny, nx = volume.shape
     nb = [max(1, -(-(n - 1) // BRICK)) for n in (nz, ny, nx)]
-    pad = [(0, 0)] + [(0, b * BRICK + 1 - n) for b, n in zip(nb, (nz, ny, nx), strict=True)]
-    fp = jnp.pad(f, pad, mode="edge")
 
     def blocks(x, reduce, combine):
-        # separable over the 3 axes: per axis, the blocks [8 b, 8 b + 8] of 9 voxels are the
-        # blocks of 8 (a reshape of that axis in place) combined with the next block's first
-        # voxel; one pass per axis (XLA's reduce_window over 9^3 windows took 10 ms for a 128^3
-        # volume, moving each axis last first 5.3 ms, this 3.8 ms)
+        # separable over the 3 axes: per axis, brick b's voxels [8 b, min(8 b + 8, n - 1)] are
+        # the block of 8 [8 b, 8 b + 7] (a reshape of that axis in place; a last partial block
+        # reduced apart) combined with the next block's first voxel (the last voxel past the
+        # end). No edge-padded copy of the volume: 1.1-1.3 ms for 128^3 against 3.8-4.5 ms with
+        # one, 11 against 70 ms for 256^3 (jitted alone, ad hoc; XLA's reduce_window over 9^3
+        # windows took 10 ms for 128^3).
         for axis, b in zip((1, 2, 3), nb, strict=True):
+            n = x.shape[axis]
             head = (slice(None),) * axis
-            body = x[(*head, slice(0, b * BRICK))]
-            body = body.reshape(x.shape[:axis] + (b, BRICK) + x.shape[axis + 1:])
-            x = combine(reduce(body, axis=axis + 1), x[(*head, slice(BRICK, None, BRICK))])
+            full = n // BRICK
+            parts = []
+            if full:
+                body = x[(*head, slice(0, full * BRICK))]
+                body = body.reshape(x.shape[:axis] + (full, BRICK) + x.shape[axis + 1:])
+                parts.append(reduce(body, axis=axis + 1))
+            if n % BRICK:
+                parts.append(reduce(x[(*head, slice(full * BRICK, None))], axis=axis,
+                                    keepdims=True))
+            own = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
+            own = own[(*head, slice(0, b))]
+            nxt = x[(*head, slice(BRICK, None, BRICK))]
+            if nxt.shape[axis] < b:
+                nxt = jnp.concatenate([nxt, x[(*head, slice(n - 1, n))]], axis=axis)
+            x = combine(own, nxt[(*head, slice(0, b))])
         return x
 
-    hi = blocks(fp, jnp.max, jnp.maximum)
-    lo = blocks(fp, jnp.min, jnp.minimum)
+    hi = blocks(f, jnp.max, jnp.maximum)
+    lo = blocks(f, jnp.min, jnp.minimum)
     lows, highs = [], []
     for n, b, o, sp in zip((nx, ny, nz), (nb[2], nb[1], nb[0]), volume.origin, volume.spacing,
                            strict=True):

@@ -33,6 +33,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.layout import Layout, with_layout_constraint
 
 from .camera import Camera
 from .preintegrate import absolute_eps
@@ -90,21 +91,38 @@ def _round_up(n, m):
     return -(-n // m) * m
 
 
-def _slab_buffer(vol_t, k_base, n_k, pad_lo, pad_hi):
-    """`n_k` voxel slices from `k_base` of the transposed volume `vol_t` `(F, nk, ni, nj)`,
-    padded in the slice plane by one voxel of edge values and then by zeros (`pad_lo` before,
-    `pad_hi` after, per in-slice axis): `(F, n_k, ni + 2 + pad_lo + pad_hi, ...)`. Voxel `x` of
-    the slice sits at buffer index `x + 1 + pad_lo`. Points up to one voxel outside the slice
-    thus get the edge values, farther ones 0 (the rays there have no length in the box)."""
+def _padded_slices(fields, axes, pad_lo, pad_hi):
+    """The volume `fields` `(F, nz, ny, nx)` transposed to `axes` (slice axis, then the two
+    in-slice axes: `(F, nk, ni, nj)`) and padded in the slice plane by one voxel of edge values
+    and then by zeros (`pad_lo` before, `pad_hi` after, per in-slice axis):
+    `(F, nk, ni + 2 + pad_lo + pad_hi, ...)`. Voxel `x` of a slice sits at buffer index
+    `x + 1 + pad_lo`. Points up to one voxel outside the slice thus get the edge values, farther
+    ones 0 (the rays there have no length in the box).
+
+    Built once per render: one transpose, one zero pad and 4 in-place edge strips. The
+    transpose is pinned to a row-major result, or XLA on CPU keeps it as a layout change and
+    reads the volume with strides in the pad (the Marschner-Lobb 128^3 buffer of a 256^2 view:
+    6.1 ms against 2.0 ms, ad hoc); an edge-mode `jnp.pad` costs 3.6 ms against 2.5 ms, and
+    the padded slab per chunk this replaced 9 ms of that render's 27 ms."""
+    vol_t = jnp.transpose(fields, axes)
+    vol_t = with_layout_constraint(vol_t, Layout(tuple(range(vol_t.ndim))))
     f, nk, ni, nj = vol_t.shape
-    slab = jax.lax.dynamic_slice_in_dim(vol_t, k_base, n_k, axis=1)
-    slab = jnp.pad(slab, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
-    return jnp.pad(slab, ((0, 0), (0, 0), (pad_lo[0], pad_hi[0]), (pad_lo[1], pad_hi[1])))
+    i0, j0 = pad_lo  # buffer index of the edge row / column before voxel 0
+    buf = jax.lax.pad(vol_t, jnp.zeros((), vol_t.dtype),
+                      ((0, 0, 0), (0, 0, 0), (i0 + 1, pad_hi[0] + 1, 0),
+                       (j0 + 1, pad_hi[1] + 1, 0)))
+    dus = jax.lax.dynamic_update_slice
+    buf = dus(buf, vol_t[:, :, :1], (0, 0, i0, j0 + 1))  # edge rows
+    buf = dus(buf, vol_t[:, :, ni - 1:], (0, 0, i0 + ni + 1, j0 + 1))
+    for jj, c in ((j0, vol_t[:, :, :, :1]), (j0 + nj + 1, vol_t[:, :, :, nj - 1:])):
+        col = jnp.concatenate([c[:, :, :1], c, c[:, :, ni - 1:]], axis=2)  # with the corners
+        buf = dus(buf, col, (0, 0, i0, jj))
+    return buf
 
 
 def _sample_window(buf, k_local, c_i, c_j, n_i, n_j, m, off):
     """Values `(n_i, n_j, F)` at the points `(k_local, c_i + u / m, c_j + w / m)` (`k_local`:
-    slice position in the slab buffer `buf` of `_slab_buffer`, fractional; `c_i`, `c_j`: voxel
+    slice position in the buffer `buf` of `_padded_slices`, fractional; `c_i`, `c_j`: voxel
     coordinates; `u < n_i`, `w < n_j`, both multiples of `m`): linear between the two voxel
     slices around `k_local`, bilinear in the slice with one pair of weights per phase
     `(u mod m, w mod m)` -- every sample of a phase has the same weights, so a phase is one
@@ -160,14 +178,14 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     The slices run in chunks of `chunk` steps; a chunk touches only the window of the
     intermediate image that its slices project to (the slice's size plus the chunk's shear, not
     the whole sheared image: at 45 degrees half the pixels), samples from a zero-padded buffer
-    of its own voxel slices, and composites into that window."""
+    of the volume's slices (built once), and composites into that window."""
     from .render import _classify, _march_chunk
 
     a, n_s, nu, nv, m, smax_i, smax_j = layout
     i_ax, j_ax = _INPLANE[a]
     dt = volume.dtype
-    vol_t = jnp.transpose(volume.fields, (0, 3 - a, 3 - i_ax, 3 - j_ax))
-    nf, nk, ni, nj = vol_t.shape
+    axes = (0, 3 - a, 3 - i_ax, 3 - j_ax)
+    nf, nk, ni, nj = (volume.fields.shape[x] for x in axes)
     sp = jnp.asarray(volume.spacing, dt)
     org = jnp.asarray(volume.origin, dt)
     v = camera.forward.astype(dt) / sp  # voxel units per world unit along the ray
@@ -228,7 +246,6 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     span = (chunk + 2) * step
     win_i = min(nu, m * int(math.ceil(ni + 8 + span * smax_i)))
     win_j = min(nv, m * int(math.ceil(nj + 8 + span * smax_j)))
-    n_kb = min(nk, int(math.ceil(span)) + 4)
     pad_lo = (int(math.ceil(span * smax_i)) + 6, int(math.ceil(span * smax_j)) + 6)
     pad_hi = (win_i // m - ni + 6, win_j // m - nj + 6)
     if win_i == nu:  # the window is the whole image: samples reach its far end
@@ -236,8 +253,9 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     if win_j == nv:
         pad_lo = (pad_lo[0], int(math.ceil((nk - 1) * smax_j)) + 6)
     off = (1 + pad_lo[0], 1 + pad_lo[1])
+    buf = _padded_slices(volume.fields, axes, pad_lo, pad_hi)
 
-    # per chunk: the window's first pixel (a multiple of m) and the slab buffer's first slice
+    # per chunk: the window's first pixel (a multiple of m)
     allk = jnp.concatenate([zs_c, zn_c, lo_c, hi_c, fr_c], axis=1)
     kmin, kmax = jnp.min(allk, 1), jnp.max(allk, 1)
 
@@ -247,17 +265,14 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
         return jnp.clip(p, 0, n - win).astype(jnp.int32)
 
     p_i, p_j = first_pixel(s_i, u0, win_i, nu), first_pixel(s_j, w0, win_j, nv)
-    k_base = jnp.clip(jnp.floor(kmin) - 1.0, 0, nk - n_kb).astype(jnp.int32)
 
     def chunk_body(acc, x):
-        z, z_next, k0s, k1s, front, act, pi_, pj_, kb0 = x
-        buf = _slab_buffer(vol_t, kb0, n_kb, pad_lo, pad_hi)
+        z, z_next, k0s, k1s, front, act, pi_, pj_ = x
         ci0 = u0 + pi_.astype(dt) / m - half
         cj0 = w0 + pj_.astype(dt) / m - half
-        kbf = kb0.astype(dt)
 
         def sample(k):
-            return _sample_window(buf, k - kbf, ci0 + k * s_i, cj0 + k * s_j, win_i + m * e,
+            return _sample_window(buf, k, ci0 + k * s_i, cj0 + k * s_j, win_i + m * e,
                                   win_j + m * e, m, off)[: win_i + e, : win_j + e]
 
         def window(x2):
@@ -282,7 +297,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
 
     acc0 = tuple(jnp.zeros((nu, nv), dt) for _ in range(4))
     planes = jax.lax.scan(jax.checkpoint(chunk_body), acc0,
-                          (zs_c, zn_c, lo_c, hi_c, fr_c, active, p_i, p_j, k_base))[0]
+                          (zs_c, zn_c, lo_c, hi_c, fr_c, active, p_i, p_j))[0]
     inter = jnp.stack(planes, axis=-1)
 
     # warp: each output pixel's ray meets slice k = 0 at intermediate coordinates (U, V)

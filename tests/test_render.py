@@ -484,6 +484,26 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
     assert 0 < float(jnp.mean(active)) < 0.9
 
 
+@pytest.mark.parametrize("shape", [(16, 16, 16), (9, 17, 33), (20, 7, 8), (2, 3, 2)])
+def test_brick_value_ranges_match_a_loop_over_the_bricks(shape):
+    # brick b covers voxels [8 b, min(8 b + 8, n - 1)] per axis (overlapping by one voxel)
+    from jaxvr.render import BRICK, _brick_ranges
+
+    f = np.random.default_rng(sum(shape)).normal(size=(2, *shape)).astype(np.float32)
+    lo, hi, box_lo, box_hi = _brick_ranges(jaxvr.Volume(f, spacing=(0.5, 1.0, 2.0)))
+    nb = [max(1, -(-(n - 1) // BRICK)) for n in shape]
+    assert lo.shape == hi.shape == (2, *nb)
+    for idx in np.ndindex(*nb):
+        sl = tuple(slice(BRICK * i, min(BRICK * i + BRICK, n - 1) + 1)
+                   for i, n in zip(idx, shape, strict=True))
+        block = f[(slice(None), *sl)].reshape(2, -1)
+        np.testing.assert_array_equal(np.asarray(lo)[(slice(None), *idx)], block.min(1))
+        np.testing.assert_array_equal(np.asarray(hi)[(slice(None), *idx)], block.max(1))
+    b = np.ravel_multi_index((nb[0] - 1, nb[1] - 1, nb[2] - 1), nb)  # the last brick's box
+    np.testing.assert_allclose(box_hi[b], [(shape[2] - 1) * 0.5, shape[1] - 1.0,
+                                           (shape[0] - 1) * 2.0])
+
+
 def test_early_termination_error_is_bounded_by_its_threshold():
     vol, _ = _ct_or_ml()
     tf = jaxvr.Grid.from_table(jnp.asarray(np.where(np.arange(32) > 12, 8.0, 0.0), jnp.float32),
