@@ -132,8 +132,19 @@ def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
     t = tf.table() if isinstance(tf, AbstractTF) else tf
     if not isinstance(t, TFTable):
         raise ValueError(f"tf must be a transfer function or a TFTable, got {type(tf).__name__}")
-    values = jnp.concatenate([t.tau[..., None], t.tau_c], axis=-1)
-    f = t.tau.ndim
+    prefix, scale = _prefix_tables(t.tau, t.tau_c)
+    return IntegralTable(prefix, scale, t.domain, t.shape,
+                         constant_colour=_has_constant_colour(t.tau, t.tau_c))
+
+
+@jax.jit
+def _prefix_tables(tau, tau_c):
+    """The `2^F` prefix tables of `(tau, tau*c)` and the extinction scale `max(tau)` (1 where
+    all zero). Jitted: called eagerly (a TF handed to `render` outside `jit`), the pairwise
+    prefix sums dispatched op by op took 1.7 ms for a 64-bin 1-D table and 8 ms for 64^2 bins,
+    a quarter of a 256^2 shear-warp render (ad hoc)."""
+    values = jnp.concatenate([tau[..., None], tau_c], axis=-1)
+    f = tau.ndim
     prefix = []
     for mask in range(2**f):
         out = values
@@ -141,10 +152,8 @@ def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
             if mask >> axis & 1:
                 out = prefix_sum(out, axis)
         prefix.append(out)
-    tmax = jax.lax.stop_gradient(jnp.max(t.tau))
-    scale = jnp.where(tmax > 0, tmax, jnp.ones_like(tmax))
-    return IntegralTable(tuple(prefix), scale, t.domain, t.shape,
-                         constant_colour=_has_constant_colour(t.tau, t.tau_c))
+    tmax = jax.lax.stop_gradient(jnp.max(tau))
+    return tuple(prefix), jnp.where(tmax > 0, tmax, jnp.ones_like(tmax))
 
 
 def _has_constant_colour(tau, tau_c, rtol: float = 1e-6) -> bool:
