@@ -354,8 +354,8 @@ def _render_single(
     else:
         active = jnp.ones((n_tiles, n_chunks), bool)
 
-    def render_tile(args):
-        t_org, t_drc, t_in_, t_out_, t_len, t_active = args
+    def tile_functions(t_org, t_drc, t_in_, t_out_, t_len):
+        """`sample(z)` and `colour(prev, cur, z0, z1)` of one tile's rays."""
         size = t_in_.shape
 
         def sample(z):
@@ -381,6 +381,12 @@ def _render_single(
                              eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
                              surfaceness=surfaceness, shading=shading)
 
+        return sample, colour
+
+    def render_tile(args):
+        t_org, t_drc, t_in_, t_out_, t_len, t_active = args
+        size = t_in_.shape
+        sample, colour = tile_functions(t_org, t_drc, t_in_, t_out_, t_len)
         acc0 = jnp.zeros((*size, 4), dt)
         prev0 = sample(depths[0]) if method != "post" else jnp.zeros(
             (1, 1, volume.n_fields), dt)
@@ -397,12 +403,117 @@ def _render_single(
     tiled = (_tiles(org, ts, n_ty, n_tx, corners), _tiles(drc, ts, n_ty, n_tx, corners),
              _tiles(t_in, ts, n_ty, n_tx, False), _tiles(t_out, ts, n_ty, n_tx, False),
              _tiles(ray_len, ts, n_ty, n_tx, False), active)
-    if n_tiles == 1:
+    if n_tiles > 1 and (skip_empty or early_termination > 0):
+        out = _scheduled_tiles(tile_functions, tiled, (zs_c, zn_c, z0_c, z1_c), method=method,
+                               early_termination=early_termination,
+                               n_fields=volume.n_fields, dt=dt)
+    elif n_tiles == 1:
         out = render_tile(jax.tree_util.tree_map(lambda x: x[0], tiled))[None]
     else:
         out = jax.lax.map(render_tile, tiled)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
     return img[:h, :w]
+
+
+# pixels per batch of tiles in `_scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
+# so a batch of small tiles shares one launch
+BATCH_PIXELS = 16384
+
+
+def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_fields, dt):
+    """Render the tiles of `tiled` (`(org, drc, t_in, t_out, ray_len)`, each `(T, ...)`, and
+    `active` `(T, C)`) chunk by chunk, each chunk only on its active tiles, a batch of them at
+    once: premultiplied RGBA `(T, ts, ts, 4)`.
+
+    The tiles' accumulators (and sample buffers) are the state of a scan over the `C` chunks.
+    In chunk `c` the tiles with `active[:, c]` (and, with `early_termination = t`, not yet of
+    opacity >= 1 - t everywhere) are moved to the front of a tile order and run in batches of
+    `BATCH_PIXELS / ts^2` tiles (`vmap`), each batch under a `cond` that skips it when it holds
+    no active tile; the results are scattered back. A tile's sample buffers go stale in the
+    chunks it skips and are sampled afresh (2 slices) in the next chunk it runs. So a skipped
+    (tile, chunk) pair costs nothing, and a small tile no kernel launches of its own: the
+    per-tile loop this replaces (one tile's chunks after another, a `cond` per pair) paid XLA's
+    fixed cost per kernel per tile, so that tiles below 64 px cost more than they skipped
+    (docs/perf.md). `xs = (z, z_next, z0, z1)` `(C, K)` as in `_march`."""
+    org, drc, t_in, t_out, t_len, active = tiled
+    n_t, ts = t_in.shape[0], t_in.shape[1]
+    kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
+    n_b = -(-n_t // kb)
+    post = method == "post"
+    corner = org.shape[1]
+    buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)
+
+    def batch_run(ids, valid, acc, prev, cur, fresh, x):
+        """Chunk `x` on the tiles `ids` `(kb,)` (`valid`: the slots that hold an active
+        tile): their new accumulators and sample buffers."""
+        z, z_next, z0, z1 = x
+        rays = tuple(a[ids] for a in (org, drc, t_in, t_out, t_len))
+        acc_b, prev_b, cur_b = tuple(a[ids] for a in acc), prev[ids], cur[ids]
+        fresh_b = fresh[ids] | ~valid
+
+        def sample_all(zz):
+            return jax.vmap(lambda *r: tile_functions(*r)[0](zz))(*rays)
+
+        def resample(_):  # stale buffers: the tile skipped the chunk before
+            keep = fresh_b[:, None, None, None]
+            cur_n = jnp.where(keep, cur_b, sample_all(z[0]))
+            prev_n = prev_b if post else jnp.where(keep, prev_b, sample_all(z0[0]))
+            return prev_n, cur_n
+
+        prev_b, cur_b = jax.lax.cond(jnp.all(fresh_b), lambda _: (prev_b, cur_b), resample,
+                                     None)
+
+        def run_one(r, acc_t, prev_t, cur_t):
+            sample, colour = tile_functions(*r)
+            return _march_chunk(sample, colour, (acc_t, prev_t, cur_t),
+                                (z, z_next, z0, z1, True), method=method, skip_empty=False,
+                                early_termination=0.0)
+
+        return jax.vmap(run_one)(rays, acc_b, prev_b, cur_b)
+
+    def chunk_step(state, x):
+        acc, prev, cur, fresh = state
+        xc, act = x[:4], x[4]
+        go = act
+        if early_termination > 0:
+            opaque = jnp.min(acc[3].reshape(n_t, -1), axis=1) >= 1.0 - early_termination
+            go = go & ~opaque
+        n = jnp.sum(go, dtype=jnp.int32)
+        order = jnp.argsort(~go, stable=True).astype(jnp.int32)
+        order = jnp.concatenate([order, jnp.full((n_b * kb - n_t,), n_t, jnp.int32)])
+        slot = jnp.arange(n_b * kb, dtype=jnp.int32)
+        valid = slot < n
+        ids_all = jnp.where(valid, order, jnp.minimum(order, n_t - 1))
+
+        def one_batch(j):
+            ids = jax.lax.dynamic_slice(ids_all, (j * kb,), (kb,))
+            vb = jax.lax.dynamic_slice(valid, (j * kb,), (kb,))
+
+            def run(_):
+                return jax.checkpoint(batch_run)(ids, vb, acc, prev, cur, fresh, xc)
+
+            def skip(_):
+                z = jnp.zeros((kb,) + acc[0].shape[1:], dt)
+                return ((z, z, z, z), jnp.zeros((kb,) + prev.shape[1:], dt),
+                        jnp.zeros((kb,) + cur.shape[1:], dt))
+
+            return jax.lax.cond(j * kb < n, run, skip, None)
+
+        out = jax.lax.map(one_batch, jnp.arange(n_b, dtype=jnp.int32))
+        (acc_n, prev_n, cur_n) = jax.tree_util.tree_map(
+            lambda a: a.reshape((n_b * kb,) + a.shape[2:]), out)
+        dest = jnp.where(valid, order, n_t)  # padded slots: out of range, dropped
+        acc = tuple(a.at[dest].set(v, mode="drop") for a, v in zip(acc, acc_n, strict=True))
+        cur = cur.at[dest].set(cur_n, mode="drop")
+        if not post:
+            prev = prev.at[dest].set(prev_n, mode="drop")
+        return (acc, prev, cur, go), None
+
+    acc0 = tuple(jnp.zeros(t_in.shape, dt) for _ in range(4))
+    state = (acc0, jnp.zeros(buf_shape, dt), jnp.zeros((n_t, corner, corner, n_fields), dt),
+             jnp.zeros((n_t,), bool))
+    acc = jax.lax.scan(chunk_step, state, (*xs, active.T))[0][0]
+    return jnp.stack(acc, axis=-1)
 
 
 def _march(sample, colour, acc0, prev0, xs, *, method, skip_empty, early_termination,
