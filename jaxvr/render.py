@@ -438,18 +438,17 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     org, drc, t_in, t_out, t_len, active = tiled
     n_t, ts = t_in.shape[0], t_in.shape[1]
     kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
+    kb_small = max(1, kb // 8)
     n_b = -(-n_t // kb)
     post = method == "post"
     corner = org.shape[1]
     buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)
 
-    def batch_run(ids, valid, acc, prev, cur, fresh, x):
-        """Chunk `x` on the tiles `ids` `(kb,)` (`valid`: the slots that hold an active
-        tile): their new accumulators and sample buffers."""
+    def batch_run(rays, acc_b, prev_b, cur_b, fresh_b, x):
+        """Chunk `x` on a batch of tiles (their rays, accumulators and sample buffers, each
+        `(kb, ...)`; `fresh_b`: whose buffers are current): the new accumulators and
+        buffers."""
         z, z_next, z0, z1 = x
-        rays = tuple(a[ids] for a in (org, drc, t_in, t_out, t_len))
-        acc_b, prev_b, cur_b = tuple(a[ids] for a in acc), prev[ids], cur[ids]
-        fresh_b = fresh[ids] | ~valid
 
         def sample_all(zz):
             return jax.vmap(lambda *r: tile_functions(*r)[0](zz))(*rays)
@@ -479,34 +478,47 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
             opaque = jnp.min(acc[3].reshape(n_t, -1), axis=1) >= 1.0 - early_termination
             go = go & ~opaque
         n = jnp.sum(go, dtype=jnp.int32)
-        order = jnp.argsort(~go, stable=True).astype(jnp.int32)
-        order = jnp.concatenate([order, jnp.full((n_b * kb - n_t,), n_t, jnp.int32)])
-        slot = jnp.arange(n_b * kb, dtype=jnp.int32)
-        valid = slot < n
-        ids_all = jnp.where(valid, order, jnp.minimum(order, n_t - 1))
+        # active tiles first, those with stale sample buffers first among them: only their
+        # batches resample
+        key = jnp.where(go, 0, 2) + fresh.astype(jnp.int32)
+        order = jnp.argsort(key, stable=True).astype(jnp.int32)
+        order = jnp.concatenate([order, jnp.full((n_b * kb + kb - n_t,), n_t - 1, jnp.int32)])
+        valid = jnp.arange(order.shape[0], dtype=jnp.int32) < n
 
-        def one_batch(j):
-            ids = jax.lax.dynamic_slice(ids_all, (j * kb,), (kb,))
-            vb = jax.lax.dynamic_slice(valid, (j * kb,), (kb,))
+        def one_batch(st, start, size, go_b):
+            # the batches of a chunk hold disjoint tiles: each reads the chunk's state and
+            # writes its own tiles in place; a batch without an active tile passes through
+            ids = jax.lax.dynamic_slice(order, (start,), (size,))
+            vb = jax.lax.dynamic_slice(valid, (start,), (size,))
 
-            def run(_):
-                return jax.checkpoint(batch_run)(ids, vb, acc, prev, cur, fresh, xc)
+            def run(st):
+                acc_s, prev_s, cur_s = st
+                rays = tuple(a[ids] for a in (org, drc, t_in, t_out, t_len))
+                acc_b, prev_b, cur_b = jax.checkpoint(batch_run)(
+                    rays, tuple(a[ids] for a in acc_s), prev_s[ids], cur_s[ids],
+                    fresh[ids] | ~vb, xc)
+                dest = jnp.where(vb, ids, n_t)  # padded slots: out of range, dropped
+                acc_s = tuple(a.at[dest].set(v, mode="drop")
+                              for a, v in zip(acc_s, acc_b, strict=True))
+                if not post:
+                    prev_s = prev_s.at[dest].set(prev_b, mode="drop")
+                return acc_s, prev_s, cur_s.at[dest].set(cur_b, mode="drop")
 
-            def skip(_):
-                z = jnp.zeros((kb,) + acc[0].shape[1:], dt)
-                return ((z, z, z, z), jnp.zeros((kb,) + prev.shape[1:], dt),
-                        jnp.zeros((kb,) + cur.shape[1:], dt))
+            return jax.lax.cond(go_b, run, lambda st: st, st)
 
-            return jax.lax.cond(j * kb < n, run, skip, None)
-
-        out = jax.lax.map(one_batch, jnp.arange(n_b, dtype=jnp.int32))
-        (acc_n, prev_n, cur_n) = jax.tree_util.tree_map(
-            lambda a: a.reshape((n_b * kb,) + a.shape[2:]), out)
-        dest = jnp.where(valid, order, n_t)  # padded slots: out of range, dropped
-        acc = tuple(a.at[dest].set(v, mode="drop") for a, v in zip(acc, acc_n, strict=True))
-        cur = cur.at[dest].set(cur_n, mode="drop")
-        if not post:
-            prev = prev.at[dest].set(prev_n, mode="drop")
+        # full batches of kb tiles, then the rest in batches of kb_small: a kernel costs XLA
+        # on CPU a fixed time, so small batches throughout cost as much as the slots that
+        # one size of large batches leaves empty
+        n_full = n // kb
+        st = jax.lax.scan(lambda st, j: (one_batch(st, j * kb, kb, j < n_full), None),
+                          (acc, prev, cur), jnp.arange(n_b, dtype=jnp.int32))[0]
+        if kb_small < kb:
+            rest0 = n_full * kb
+            st = jax.lax.scan(
+                lambda st, i: (one_batch(st, rest0 + i * kb_small, kb_small,
+                                         rest0 + i * kb_small < n), None),
+                st, jnp.arange(-(-kb // kb_small), dtype=jnp.int32))[0]
+        acc, prev, cur = st
         return (acc, prev, cur, go), None
 
     acc0 = tuple(jnp.zeros(t_in.shape, dt) for _ in range(4))
