@@ -17,6 +17,7 @@ Run: python experiments/perf.py [--small] [--out docs/perf.md]
 """
 
 import argparse
+import inspect
 import os
 import platform
 import subprocess
@@ -153,33 +154,34 @@ def skipping(res, n_slices, repeats, lines):
                                                      n_slices=n_slices, **kw))
 
         plain = mk(tile=None, skip_empty=False)
-        skip = mk(tile=64, skip_empty=True, chunk=8)
-        ert = mk(tile=64, skip_empty=True, chunk=8, early_termination=1e-3)
+        skip = mk(tile=TILE, skip_empty=True, chunk=8)
+        ert = mk(tile=TILE, skip_empty=True, chunk=8, early_termination=1e-3)
         a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
         tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
                        for f in (plain, skip, ert))
         samples = nonempty_samples(vol, tf, cam, n_slices)
-        pairs = active_pairs(vol, tf, cam, n_slices, tile=64, chunk=8)
+        pairs = active_pairs(vol, tf, cam, n_slices, tile=TILE, chunk=8)
         lines.append(f"| {tname} | {tp:.3f} | {tsk:.3f} | {tp / tsk:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - b))):.1e} | {te:.3f} | {tp / te:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - e))):.1e} | {samples:.3f} | {pairs:.3f} |")
         print(lines[-1], flush=True)
     lines += ["", "Non-empty samples: the fraction of (pixel, slice) samples whose TF bin has "
               "extinction, the work a per-sample skipper would do. Active pairs: the fraction "
-              "of (64-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is active "
-              "when a brick of 8^3 voxels with TF mass meets it); the rest cost the 2 slices a "
-              "skipped chunk samples to keep its buffers. Skipping cannot beat 1 / active pairs "
-              "over the same tiled renderer, whatever a chunk costs.", ""]
+              f"of ({TILE}-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is "
+              "active when a brick of 8^3 voxels with TF mass meets it); a skipped pair costs "
+              "nothing, a tile that resumes after skipped chunks samples 2 slices afresh. "
+              "Skipping cannot beat 1 / active pairs over the same tiled renderer, whatever a "
+              "chunk costs.", ""]
     tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname)
 
 
 def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname):
     """The tile size's trade: smaller tiles skip more (fewer active pairs) but each tile costs a
     fixed overhead per chunk on this backend (the last TF of the skipping section)."""
-    lines += [f"Tile sizes ({tname} TF, 8-slice chunks):", "",
+    lines += [f"Tile sizes ({tname} TF, 8-slice chunks; {TILE} px is render's default):", "",
               "| tile (px) | tiled, no skipping (s) | tiled + skipping (s) | active pairs |",
               "|---|---|---|---|"]
-    for ts in (None, 128, 64, 32):
+    for ts in (None, 64, 32, 16, 8):
         times = []
         for skip in (False, True):
             f = jax.jit(lambda v, t, ts=ts, skip=skip: jaxvr.render(
@@ -189,9 +191,10 @@ def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname):
         pairs = active_pairs(vol, tf, cam, n_slices, tile=ts or max(cam.image_size), chunk=8)
         lines.append(f"| {ts or 'one tile'} | {times[0]:.3f} | {times[1]:.3f} | {pairs:.3f} |")
         print(lines[-1], flush=True)
-    lines += ["", "Smaller tiles skip more (fewer active pairs), but each tile costs a fixed "
-              "overhead per chunk (XLA on CPU runs small arrays at a fixed cost per kernel), "
-              "which eats what the finer skipping saves below 64 pixels, the default.", ""]
+    lines += ["", "Smaller tiles skip more (fewer active pairs), while a frustum tile of t px "
+              "samples a corner grid (1 + 1/t)^2 times its pixels, and the active tiles of a "
+              "chunk run in batches (render._scheduled_tiles), so a small tile costs no kernel "
+              "launches of its own.", ""]
 
 
 def specialisation(res, n_slices, repeats, lines):
@@ -268,6 +271,8 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
 
 
 ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")
+# render's default tile size, the skipping section's
+TILE = inspect.signature(jaxvr.render).parameters["tile"].default
 
 
 def main():

@@ -427,14 +427,22 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
 
     The tiles' accumulators (and sample buffers) are the state of a scan over the `C` chunks.
     In chunk `c` the tiles with `active[:, c]` (and, with `early_termination = t`, not yet of
-    opacity >= 1 - t everywhere) are moved to the front of a tile order and run in batches of
-    `BATCH_PIXELS / ts^2` tiles (`vmap`), each batch under a `cond` that skips it when it holds
-    no active tile; the results are scattered back. A tile's sample buffers go stale in the
+    opacity >= 1 - t everywhere) are moved to the front of a tile order and run in full
+    batches of `kb = BATCH_PIXELS / ts^2` tiles (`vmap`), then the rest in batches of `kb / 8`
+    (XLA on CPU runs each kernel at a fixed cost, so that small batches throughout cost as much
+    as one size of large ones leaves empty), each batch under a `cond` that passes the state
+    through when it holds no active tile, and writes its tiles back in place (the batches of a
+    chunk hold disjoint tiles). A tile's sample buffers go stale in the
     chunks it skips and are sampled afresh (2 slices) in the next chunk it runs. So a skipped
     (tile, chunk) pair costs nothing, and a small tile no kernel launches of its own: the
     per-tile loop this replaces (one tile's chunks after another, a `cond` per pair) paid XLA's
     fixed cost per kernel per tile, so that tiles below 64 px cost more than they skipped
-    (docs/perf.md). `xs = (z, z_next, z0, z1)` `(C, K)` as in `_march`."""
+    (docs/perf.md). `xs = (z, z_next, z0, z1)` `(C, K)` as in `_march`.
+
+    Reverse mode: each chunk runs under `jax.checkpoint` (one state per chunk is kept) and so
+    does each batch inside it (its steps' residuals are held for one batch at a time): 76 /
+    89 MB of XLA temp for a 128^2, 96-slice gradient with 64 / 16 px tiles, against 308 / 499
+    MB without the chunk checkpoint, and no slower (ad hoc)."""
     org, drc, t_in, t_out, t_len, active = tiled
     n_t, ts = t_in.shape[0], t_in.shape[1]
     kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
@@ -524,7 +532,7 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     acc0 = tuple(jnp.zeros(t_in.shape, dt) for _ in range(4))
     state = (acc0, jnp.zeros(buf_shape, dt), jnp.zeros((n_t, corner, corner, n_fields), dt),
              jnp.zeros((n_t,), bool))
-    acc = jax.lax.scan(chunk_step, state, (*xs, active.T))[0][0]
+    acc = jax.lax.scan(jax.checkpoint(chunk_step), state, (*xs, active.T))[0][0]
     return jnp.stack(acc, axis=-1)
 
 
@@ -686,7 +694,7 @@ def render(
     shading: Phong | None = None,
     background=None,
     chunk: int = 16,
-    tile: int | None = 64,
+    tile: int | None = 16,
     skip_empty: bool = True,
     early_termination: float = 0.0,
     slicing: str = "view",
@@ -710,8 +718,13 @@ def render(
     tile when no non-empty brick of 8^3 voxels (mean TF extinction over its value range exactly
     0, from the integral table) projects into the tile within the chunk's depth range: the image
     is unchanged. `early_termination=t > 0` skips a tile's remaining chunks once every pixel's
-    opacity is >= 1 - t: each pixel then changes by at most t. Batched cameras render one after
-    another when skipping is on (a cond under vmap runs both branches), in parallel otherwise.
+    opacity is >= 1 - t: each pixel then changes by at most t. Each chunk runs on its active
+    tiles only, a batch of tiles at a time (`_scheduled_tiles`), so small tiles skip finely at
+    no extra cost per tile (16 px, the default: 3.2x on the CT head's bone, docs/perf.md).
+    Batched cameras render one after another when skipping is on (a cond under vmap runs both
+    branches), in parallel otherwise. Derivatives: a skipped chunk contributes nothing, also to
+    the derivative w.r.t. the TF entries that are zero over its bricks' value ranges (nonzero
+    without skipping); `jaxvr.fit` renders with `skip_empty=False`.
 
     `slicing`: `"view"` (view-aligned slices, every sample a trilinear gather) or `"object"`
     (orthographic cameras only: the volume's own slices along the principal axis, sampled
