@@ -17,7 +17,6 @@ Run: python experiments/perf.py [--small] [--out docs/perf.md]
 """
 
 import argparse
-import inspect
 import os
 import platform
 import subprocess
@@ -140,6 +139,7 @@ def skipping(res, n_slices, repeats, lines):
     c = np.asarray(vol.center)
     cam = jaxvr.look_at(c + np.array([0.0, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
                         width=vol.diagonal * 0.85)
+    tile = sys.modules["jaxvr.render"].auto_tile((res, res))  # render's default, tile="auto"
     lines += [f"### Skipping: {name}, frustum, {res}^2, {n_slices} slices", "",
               "| TF | plain (s) | + empty-space skipping (s) | speed-up | max diff "
               "| + early termination 1e-3 (s) | speed-up | max diff | non-empty samples "
@@ -154,47 +154,49 @@ def skipping(res, n_slices, repeats, lines):
                                                      n_slices=n_slices, **kw))
 
         plain = mk(tile=None, skip_empty=False)
-        skip = mk(tile=TILE, skip_empty=True, chunk=8)
-        ert = mk(tile=TILE, skip_empty=True, chunk=8, early_termination=1e-3)
+        skip = mk(tile=tile, skip_empty=True, chunk=8)
+        ert = mk(tile=tile, skip_empty=True, chunk=8, early_termination=1e-3)
         a, b, e = plain(vol, tf), skip(vol, tf), ert(vol, tf)
         tp, tsk, te = (best_time(lambda f=f, t=tf: f(vol, t), repeats)[0]
                        for f in (plain, skip, ert))
         samples = nonempty_samples(vol, tf, cam, n_slices)
-        pairs = active_pairs(vol, tf, cam, n_slices, tile=TILE, chunk=8)
+        pairs = active_pairs(vol, tf, cam, n_slices, tile=tile, chunk=8)
         lines.append(f"| {tname} | {tp:.3f} | {tsk:.3f} | {tp / tsk:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - b))):.1e} | {te:.3f} | {tp / te:.2f}x | "
                      f"{float(jnp.max(jnp.abs(a - e))):.1e} | {samples:.3f} | {pairs:.3f} |")
         print(lines[-1], flush=True)
     lines += ["", "Non-empty samples: the fraction of (pixel, slice) samples whose TF bin has "
               "extinction, the work a per-sample skipper would do. Active pairs: the fraction "
-              f"of ({TILE}-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is "
+              f"of ({tile}-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is "
               "active when a brick of 8^3 voxels with TF mass meets it); a skipped pair costs "
               "nothing, a tile that resumes after skipped chunks samples 2 slices afresh. "
               "Skipping cannot beat 1 / active pairs over the same tiled renderer, whatever a "
               "chunk costs.", ""]
-    tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname)
+    tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname, tile)
 
 
-def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname):
-    """The tile size's trade: smaller tiles skip more (fewer active pairs) but each tile costs a
-    fixed overhead per chunk on this backend (the last TF of the skipping section)."""
-    lines += [f"Tile sizes ({tname} TF, 8-slice chunks; {TILE} px is render's default):", "",
-              "| tile (px) | tiled, no skipping (s) | tiled + skipping (s) | active pairs |",
+def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname, default):
+    """The tile size's trade: smaller tiles skip more (fewer active pairs), while a frustum tile
+    samples more corners per pixel (the last TF of the skipping section)."""
+    plain = jax.jit(lambda v, t: jaxvr.render(v, t, cam, method="frustum", n_slices=n_slices,
+                                              tile=None, skip_empty=False, chunk=8))
+    t_plain = best_time(lambda: plain(vol, tf), repeats)[0]
+    lines += [f"Tile sizes ({tname} TF, 8-slice chunks; {default} px is render's default "
+              f"here; one tile without skipping: {t_plain:.3f} s):", "",
+              "| tile (px) | skipping (s) | speed-up | active pairs |",
               "|---|---|---|---|"]
     for ts in (None, 64, 32, 16, 8):
-        times = []
-        for skip in (False, True):
-            f = jax.jit(lambda v, t, ts=ts, skip=skip: jaxvr.render(
-                v, t, cam, method="frustum", n_slices=n_slices, tile=ts, skip_empty=skip,
-                chunk=8))
-            times.append(best_time(lambda f=f: f(vol, tf), repeats)[0])
+        f = jax.jit(lambda v, t, ts=ts: jaxvr.render(v, t, cam, method="frustum",
+                                                     n_slices=n_slices, tile=ts, chunk=8))
+        t = best_time(lambda f=f: f(vol, tf), repeats)[0]
         pairs = active_pairs(vol, tf, cam, n_slices, tile=ts or max(cam.image_size), chunk=8)
-        lines.append(f"| {ts or 'one tile'} | {times[0]:.3f} | {times[1]:.3f} | {pairs:.3f} |")
+        lines.append(f"| {ts or 'one tile'} | {t:.3f} | {t_plain / t:.2f}x | {pairs:.3f} |")
         print(lines[-1], flush=True)
-    lines += ["", "Smaller tiles skip more (fewer active pairs), while a frustum tile of t px "
-              "samples a corner grid (1 + 1/t)^2 times its pixels, and the active tiles of a "
-              "chunk run in batches (render._scheduled_tiles), so a small tile costs no kernel "
-              "launches of its own.", ""]
+    lines += ["", "Smaller tiles skip more (fewer active pairs). The active tiles of a chunk run "
+              "in batches (render._scheduled_tiles), so a small tile costs no kernel launches "
+              "of its own; what grows is the frustum's corner grid, (1 + 1/t)^2 samples per "
+              "pixel for a t-px tile. (Before the batches, one tile's chunks ran after another "
+              "and 32-px tiles took 1.9x the time of 64-px ones without skipping.)", ""]
 
 
 def specialisation(res, n_slices, repeats, lines):
@@ -271,8 +273,6 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
 
 
 ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")
-# render's default tile size, the skipping section's
-TILE = inspect.signature(jaxvr.render).parameters["tile"].default
 
 
 def main():

@@ -329,7 +329,10 @@ def _render_single(
     dt = volume.dtype
     corners = method == "frustum"
     h, w = camera.image_size
-    ts = min(int(tile), max(h, w)) if tile else max(h, w)  # never pad past one whole image
+    # tiles serve skipping only: without it one tile (a tiled render without skipping ran
+    # one tile after another, 16 px tiles 1.8x the time of one, docs/perf.md)
+    use_tiles = tile and (skip_empty or early_termination > 0)
+    ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
     n_ty, n_tx = -(-h // ts), -(-w // ts)
     hp, wp = n_ty * ts, n_tx * ts
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
@@ -413,6 +416,14 @@ def _render_single(
         out = jax.lax.map(render_tile, tiled)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
     return img[:h, :w]
+
+
+def auto_tile(image_size) -> int:
+    """`render`'s default tile edge (`tile="auto"`) for an `(H, W)` image: `max(H, W) / 16`
+    pixels, at least 16. A brick's footprint grows with the image, and so does the tile that
+    skips best: 16 px at 256^2 (bone 3.3x, 32 px 2.7x), 32 px at 512^2 (the frustum of Table 1's
+    scene 2.12 s against 2.50 s with 16 px and 2.36 s with 64; post equal at 16 and 32)."""
+    return max(16, round(max(int(n) for n in image_size) / 16))
 
 
 # pixels per batch of tiles in `_scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
@@ -694,7 +705,7 @@ def render(
     shading: Phong | None = None,
     background=None,
     chunk: int = 16,
-    tile: int | None = 16,
+    tile: int | str | None = "auto",
     skip_empty: bool = True,
     early_termination: float = 0.0,
     slicing: str = "view",
@@ -713,14 +724,16 @@ def render(
     per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries).
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
-    (`None`: one tile; frustum tiles share their edge samples, so a tile size `t` samples
-    `(1 + 1/t)^2` times the corner grid). With `skip_empty` a chunk of slices is skipped in a
-    tile when no non-empty brick of 8^3 voxels (mean TF extinction over its value range exactly
-    0, from the integral table) projects into the tile within the chunk's depth range: the image
-    is unchanged. `early_termination=t > 0` skips a tile's remaining chunks once every pixel's
-    opacity is >= 1 - t: each pixel then changes by at most t. Each chunk runs on its active
-    tiles only, a batch of tiles at a time (`_scheduled_tiles`), so small tiles skip finely at
-    no extra cost per tile (16 px, the default: 3.2x on the CT head's bone, docs/perf.md).
+    (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
+    their edge samples, so a tile size `t` samples `(1 + 1/t)^2` times the corner grid). With
+    `skip_empty` a chunk of slices is skipped in a tile when no non-empty brick of 8^3 voxels
+    (mean TF extinction over its value range exactly 0, from the integral table) projects into
+    the tile within the chunk's depth range: the image is unchanged. `early_termination=t > 0`
+    skips a tile's remaining chunks once every pixel's opacity is >= 1 - t: each pixel then
+    changes by at most t. Each chunk runs on its active tiles only, a batch of tiles at a time
+    (`_scheduled_tiles`), so small tiles skip finely at no extra cost per tile; `"auto"` (the
+    default) is `auto_tile(camera.image_size)`, 16 px at 256^2 (3.3x on the CT head's bone,
+    docs/perf.md), 32 px at 512^2.
     Batched cameras render one after another when skipping is on (a cond under vmap runs both
     branches), in parallel otherwise. Derivatives: a skipped chunk contributes nothing, also to
     the derivative w.r.t. the TF entries that are zero over its bricks' value ranges (nonzero
@@ -802,6 +815,10 @@ def render(
         if bg.shape != (3,):
             raise ValueError(f"background must be an RGB triple, got shape {bg.shape}")
         background = tuple(float(x) for x in bg) if isinstance(bg, np.ndarray) else bg
+    if isinstance(tile, str):
+        if tile != "auto":
+            raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
+        tile = auto_tile(camera.image_size)
     if tile is not None and int(tile) < 1:
         raise ValueError(f"tile must be >= 1 or None, got {tile}")
     if not 0.0 <= float(early_termination) < 1.0:
@@ -816,4 +833,5 @@ def render(
                         early_termination=float(early_termination), layouts=layouts)
 
 
-__all__ = ["METHODS", "SLICINGS", "Phong", "bounding_sphere", "camera_at", "render", "slice_depths"]
+__all__ = ["METHODS", "SLICINGS", "Phong", "auto_tile", "bounding_sphere", "camera_at", "render",
+           "slice_depths"]

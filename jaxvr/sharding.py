@@ -67,7 +67,7 @@ import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 from .camera import Camera
-from .render import render, resolve_depths
+from .render import auto_tile, render, resolve_depths
 from .volume import Volume
 
 AXIS = "devices"
@@ -350,6 +350,10 @@ def render_sharded(
                          f"along an axis")
     th, tw = -(-h // gy), -(-w // gx)
     tile = kw.get("tile", _RENDER_DEFAULTS["tile"])
+    if tile == "auto":  # the full view's default tile
+        tile = auto_tile((h, w))
+    elif isinstance(tile, str):
+        raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
     full_ts = max(h, w) if tile is None else min(int(tile), max(h, w))
     if tile is not None and int(tile) < 1:
         raise ValueError(f"tile must be >= 1 or None, got {tile}")

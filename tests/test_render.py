@@ -504,6 +504,19 @@ def test_brick_value_ranges_match_a_loop_over_the_bricks(shape):
                                            (shape[0] - 1) * 2.0])
 
 
+def test_default_tile_follows_the_image_size_and_bad_tiles_are_refused():
+    from jaxvr.render import auto_tile
+
+    assert [auto_tile((n, n)) for n in (64, 256, 512, 1024)] == [16, 16, 32, 64]
+    assert auto_tile((300, 700)) == 44
+    vol = datasets.marschner_lobb(12)
+    cam = look_at((2.0, -1.5, 1.0), (0, 0, 0), image_size=(8, 8))
+    for bad in ("big", 0):
+        with pytest.raises(ValueError, match="tile"):
+            render(vol, jaxvr.Grid.from_table(jnp.ones((8,)), jnp.ones((8, 3)), domain=[(0, 1)],
+                                              parameterization="bounded"), cam, tile=bad)
+
+
 def test_early_termination_error_is_bounded_by_its_threshold():
     vol, _ = _ct_or_ml()
     tf = jaxvr.Grid.from_table(jnp.asarray(np.where(np.arange(32) > 12, 8.0, 0.0), jnp.float32),
