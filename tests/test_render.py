@@ -205,6 +205,40 @@ def test_loss_gradient_matches_finite_differences(method, ndim):
     assert_close(jvp, fd, rtol=1e-5, atol=1e-10)
 
 
+@pytest.mark.parametrize("method", ["post", "frustum"])
+def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method):
+    # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
+    # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
+    # the nonzero TF entries equal the one-tile render without skipping
+    vol = datasets.marschner_lobb(12, dtype=F64)
+    rng = np.random.default_rng(5)
+    tau = np.where(np.arange(16) >= 7, rng.uniform(0.5, 4, 16), 0.0)
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(rng.uniform(0.1, 0.9, (16, 3))),
+                               domain=[(0, 1)], parameterization="bounded")
+    cam = look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(20, 20), width=4.0, dtype=F64)
+    target = jnp.asarray(rng.uniform(0, 0.5, (20, 20, 4)))
+
+    def loss(raw_tau, **kw):
+        t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
+        img = render(vol, t, cam, method=method, n_slices=10, chunk=2, **kw)
+        return jnp.sum((img - target) ** 2), img
+
+    def run(**kw):
+        (val, img), g = jax.value_and_grad(lambda r: loss(r, **kw), has_aux=True)(tf.raw_tau)
+        jvp = jax.jvp(lambda r: loss(r, **kw)[0], (tf.raw_tau,), (jnp.asarray(tau > 0, F64),))
+        return img, g, jvp[1]
+
+    img0, g0, j0 = run(tile=None, skip_empty=False)
+    img1, g1, j1 = run(tile=4, skip_empty=True)
+    assert float(img0[..., 3].max()) > 0.3 and float(img0[..., 3].min()) == 0.0
+    assert_close(img1, img0, atol=1e-12)
+    nonzero = jnp.asarray(tau > 0)
+    assert float(jnp.max(jnp.abs(g0))) > 0
+    assert_close(jnp.where(nonzero, g1, 0.0), jnp.where(nonzero, g0, 0.0), rtol=1e-10,
+                 atol=1e-12)
+    assert_close(j1, j0, rtol=1e-10)
+
+
 def test_gradient_wrt_volume_values_is_finite_and_matches_fd():
     vol = jaxvr.Volume(datasets.marschner_lobb(8, dtype=F64).fields, spacing=(2 / 7,) * 3,
                        origin=(-1, -1, -1))
