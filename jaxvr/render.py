@@ -334,7 +334,8 @@ def _render_single(
     use_tiles = tile and (skip_empty or early_termination > 0)
     ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
     n_ty, n_tx = -(-h // ts), -(-w // ts)
-    hp, wp = n_ty * ts, n_tx * ts
+    single = n_ty * n_tx == 1  # one tile: the image itself, not padded to a square
+    hp, wp = (h, w) if single else (n_ty * ts, n_tx * ts)
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
     oc, dc = (x.astype(dt) for x in camera.rays(corners=False, size=(hp, wp)))
     lo, hi = volume.bounds
@@ -403,17 +404,14 @@ def _render_single(
             return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)
         return scan_all(None)
 
+    if single:
+        return render_tile((org, drc, t_in, t_out, ray_len, active[0]))
+    # several tiles only with skipping or early termination (`use_tiles`)
     tiled = (_tiles(org, ts, n_ty, n_tx, corners), _tiles(drc, ts, n_ty, n_tx, corners),
              _tiles(t_in, ts, n_ty, n_tx, False), _tiles(t_out, ts, n_ty, n_tx, False),
              _tiles(ray_len, ts, n_ty, n_tx, False), active)
-    if n_tiles > 1 and (skip_empty or early_termination > 0):
-        out = _scheduled_tiles(tile_functions, tiled, (zs_c, zn_c, z0_c, z1_c), method=method,
-                               early_termination=early_termination,
-                               n_fields=volume.n_fields, dt=dt)
-    elif n_tiles == 1:
-        out = render_tile(jax.tree_util.tree_map(lambda x: x[0], tiled))[None]
-    else:
-        out = jax.lax.map(render_tile, tiled)
+    out = _scheduled_tiles(tile_functions, tiled, (zs_c, zn_c, z0_c, z1_c), method=method,
+                           early_termination=early_termination, n_fields=volume.n_fields, dt=dt)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
     return img[:h, :w]
 
@@ -443,8 +441,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     (XLA on CPU runs each kernel at a fixed cost, so that small batches throughout cost as much
     as one size of large ones leaves empty), each batch under a `cond` that passes the state
     through when it holds no active tile, and writes its tiles back in place (the batches of a
-    chunk hold disjoint tiles). A tile's sample buffers go stale in the
-    chunks it skips and are sampled afresh (2 slices) in the next chunk it runs. So a skipped
+    chunk hold disjoint tiles). A tile's sample buffers go stale in the chunks it skips and are
+    sampled afresh (2 slices; post 1) in the next chunk it runs. So a skipped
     (tile, chunk) pair costs nothing, and a small tile no kernel launches of its own: the
     per-tile loop this replaces (one tile's chunks after another, a `cond` per pair) paid XLA's
     fixed cost per kernel per tile, so that tiles below 64 px cost more than they skipped
@@ -735,7 +733,9 @@ def render(
     default) is `auto_tile(camera.image_size)`, 16 px at 256^2 (3.3x on the CT head's bone,
     docs/perf.md), 32 px at 512^2.
     Batched cameras render one after another when skipping is on (a cond under vmap runs both
-    branches), in parallel otherwise. Derivatives: a skipped chunk contributes nothing, also to
+    branches), in parallel otherwise; under a `jax.vmap` of your own (over TFs, say) the conds
+    run both branches too, so there `skip_empty=False` is faster (64^2 frustum, 2 TFs: 16 ms
+    against 64 ms with skipping, ad hoc). Derivatives: a skipped chunk contributes nothing, also to
     the derivative w.r.t. the TF entries that are zero over its bricks' value ranges (nonzero
     without skipping); `jaxvr.fit` renders with `skip_empty=False`.
 

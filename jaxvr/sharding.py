@@ -350,10 +350,10 @@ def render_sharded(
                          f"along an axis")
     th, tw = -(-h // gy), -(-w // gx)
     tile = kw.get("tile", _RENDER_DEFAULTS["tile"])
-    if tile == "auto":  # the full view's default tile
-        tile = auto_tile((h, w))
-    elif isinstance(tile, str):
-        raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
+    if isinstance(tile, str):
+        if tile != "auto":
+            raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
+        tile = auto_tile((h, w))  # the full view's default tile
     full_ts = max(h, w) if tile is None else min(int(tile), max(h, w))
     if tile is not None and int(tile) < 1:
         raise ValueError(f"tile must be >= 1 or None, got {tile}")

@@ -103,7 +103,9 @@ def _padded_slices(fields, axes, pad_lo, pad_hi):
     transpose is pinned to a row-major result, or XLA on CPU keeps it as a layout change and
     reads the volume with strides in the pad (the Marschner-Lobb 128^3 buffer of a 256^2 view:
     6.1 ms against 2.0 ms, ad hoc); an edge-mode `jnp.pad` costs 3.6 ms against 2.5 ms, and
-    the padded slab per chunk this replaced 9 ms of that render's 27 ms."""
+    the padded slab per chunk this replaced 9 ms of that render's 27 ms. Memory: the buffer is
+    the volume padded by the chunk's shear on both in-slice axes (2.0x the 128^3 volume at that
+    view; more for small volumes at 45 degrees), and so is its cotangent under `grad`."""
     vol_t = jnp.transpose(fields, axes)
     vol_t = with_layout_constraint(vol_t, Layout(tuple(range(vol_t.ndim))))
     f, nk, ni, nj = vol_t.shape

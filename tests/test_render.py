@@ -1,5 +1,7 @@
 """The slice renderer and the float64 reference renderer."""
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -205,22 +207,28 @@ def test_loss_gradient_matches_finite_differences(method, ndim):
     assert_close(jvp, fd, rtol=1e-5, atol=1e-10)
 
 
-@pytest.mark.parametrize("method", ["post", "frustum"])
-def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method):
+@pytest.mark.parametrize("method, batch_pixels, chunk", [("post", None, 2), ("frustum", None, 2),
+                                                      ("frustum", 48, 3)])
+def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk,
+                                                              monkeypatch):
     # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
-    # the nonzero TF entries equal the one-tile render without skipping
+    # the nonzero TF entries equal the one-tile render without skipping. 20 x 18 px in 4-px
+    # tiles (the last column padded); with 48 pixels per batch (3 tiles; a chunk size no other
+    # case traces, so it compiles afresh) full batches run beside the small ones
+    if batch_pixels is not None:
+        monkeypatch.setattr(sys.modules["jaxvr.render"], "BATCH_PIXELS", batch_pixels)
     vol = datasets.marschner_lobb(12, dtype=F64)
     rng = np.random.default_rng(5)
     tau = np.where(np.arange(16) >= 7, rng.uniform(0.5, 4, 16), 0.0)
     tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(rng.uniform(0.1, 0.9, (16, 3))),
                                domain=[(0, 1)], parameterization="bounded")
-    cam = look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(20, 20), width=4.0, dtype=F64)
-    target = jnp.asarray(rng.uniform(0, 0.5, (20, 20, 4)))
+    cam = look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(20, 18), width=4.0, dtype=F64)
+    target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
 
     def loss(raw_tau, **kw):
         t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
-        img = render(vol, t, cam, method=method, n_slices=10, chunk=2, **kw)
+        img = render(vol, t, cam, method=method, n_slices=10, chunk=chunk, **kw)
         return jnp.sum((img - target) ** 2), img
 
     def run(**kw):
