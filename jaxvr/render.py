@@ -424,6 +424,18 @@ def auto_tile(image_size) -> int:
     return max(16, round(max(int(n) for n in image_size) / 16))
 
 
+def resolve_tile(tile, image_size) -> int | None:
+    """`render`'s `tile` argument checked, with `"auto"` resolved for an `(H, W)` image: an int
+    >= 1 or None; a `ValueError` naming `tile` otherwise."""
+    if isinstance(tile, str):
+        if tile != "auto":
+            raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
+        return auto_tile(image_size)
+    if tile is not None and int(tile) < 1:
+        raise ValueError(f"tile must be >= 1 or None, got {tile}")
+    return None if tile is None else int(tile)
+
+
 # pixels per batch of tiles in `_scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
 # so a batch of small tiles shares one launch
 BATCH_PIXELS = 16384
@@ -815,12 +827,7 @@ def render(
         if bg.shape != (3,):
             raise ValueError(f"background must be an RGB triple, got shape {bg.shape}")
         background = tuple(float(x) for x in bg) if isinstance(bg, np.ndarray) else bg
-    if isinstance(tile, str):
-        if tile != "auto":
-            raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
-        tile = auto_tile(camera.image_size)
-    if tile is not None and int(tile) < 1:
-        raise ValueError(f"tile must be >= 1 or None, got {tile}")
+    tile = resolve_tile(tile, camera.image_size)
     if not 0.0 <= float(early_termination) < 1.0:
         raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
     if layouts is None:
@@ -829,7 +836,7 @@ def render(
     return _render_impl(volume, table, camera, depths, background, method=method,
                         formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
                         surfaceness=surfaceness, shading=shading, chunk=chunk,
-                        tile=None if tile is None else int(tile), skip_empty=bool(skip_empty),
+                        tile=tile, skip_empty=bool(skip_empty),
                         early_termination=float(early_termination), layouts=layouts)
 
 

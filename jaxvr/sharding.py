@@ -67,7 +67,7 @@ import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
 from .camera import Camera
-from .render import auto_tile, render, resolve_depths
+from .render import render, resolve_depths, resolve_tile
 from .volume import Volume
 
 AXIS = "devices"
@@ -349,14 +349,8 @@ def render_sharded(
         raise ValueError(f"grid {grid} has more tiles than the {h} x {w} image has pixels "
                          f"along an axis")
     th, tw = -(-h // gy), -(-w // gx)
-    tile = kw.get("tile", _RENDER_DEFAULTS["tile"])
-    if isinstance(tile, str):
-        if tile != "auto":
-            raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
-        tile = auto_tile((h, w))  # the full view's default tile
-    full_ts = max(h, w) if tile is None else min(int(tile), max(h, w))
-    if tile is not None and int(tile) < 1:
-        raise ValueError(f"tile must be >= 1 or None, got {tile}")
+    tile = resolve_tile(kw.get("tile", _RENDER_DEFAULTS["tile"]), (h, w))  # the full view's
+    full_ts = max(h, w) if tile is None else min(tile, max(h, w))
     kw["tile"] = max(1, min(full_ts, th, tw))  # square tiles of the sub-image: no padding
     if cams.projection == "perspective":
         kw["skip_empty"] = False
