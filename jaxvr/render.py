@@ -290,6 +290,21 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
     return hits > 0
 
 
+# pixels of a band of rows: a render without skipping whose image has more runs in bands, one
+# after another, so that the residuals of a gradient's chunk scale with the band, not the image
+# (512^2 frustum, 100 slices: 1.06 GB of XLA temp in one piece, 0.30 GB in 2 halves and no
+# slower; forward times equal; docs/per-sample.md)
+BAND_PIXELS = 1 << 16
+
+
+def _bands(x, bh, n_b, corners):
+    """Split a padded image array `(n_b bh [+1], W [+1], ...)` into bands of rows
+    `(n_b, bh [+1], W [+1], ...)`; corner arrays give bands sharing their edge rows."""
+    e = 1 if corners else 0
+    ri = np.arange(n_b)[:, None] * bh + np.arange(bh + e)[None]  # (n_b, bh+e)
+    return x[ri]
+
+
 def _tiles(x, ts, n_ty, n_tx, corners):
     """Split a padded image array `(n_ty ts [+1], n_tx ts [+1], ...)` into tiles
     `(T, ts [+1], ts [+1], ...)`; corner arrays give overlapping tiles sharing their edges."""
@@ -335,7 +350,11 @@ def _render_single(
     ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
     n_ty, n_tx = -(-h // ts), -(-w // ts)
     single = n_ty * n_tx == 1  # one tile: the image itself, not padded to a square
-    hp, wp = (h, w) if single else (n_ty * ts, n_tx * ts)
+    # one tile of more than BAND_PIXELS runs in bands of whole rows, one after another
+    n_b = 1 if not single else max(1, min(h, -(-h * w // BAND_PIXELS)))
+    bh = -(-h // n_b)
+    n_b = -(-h // bh)
+    hp, wp = ((n_b * bh, w) if n_b > 1 else (h, w)) if single else (n_ty * ts, n_tx * ts)
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
     oc, dc = (x.astype(dt) for x in camera.rays(corners=False, size=(hp, wp)))
     lo, hi = volume.bounds
@@ -404,8 +423,13 @@ def _render_single(
             return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)
         return scan_all(None)
 
-    if single:
+    if single and n_b == 1:
         return render_tile((org, drc, t_in, t_out, ray_len, active[0]))
+    if single:  # bands: the image's chunk test for each
+        banded = (_bands(org, bh, n_b, corners), _bands(drc, bh, n_b, corners),
+                  _bands(t_in, bh, n_b, False), _bands(t_out, bh, n_b, False),
+                  _bands(ray_len, bh, n_b, False), jnp.broadcast_to(active, (n_b, n_chunks)))
+        return jax.lax.map(render_tile, banded).reshape(hp, w, 4)[:h]
     # several tiles only with skipping or early termination (`use_tiles`)
     tiled = (_tiles(org, ts, n_ty, n_tx, corners), _tiles(drc, ts, n_ty, n_tx, corners),
              _tiles(t_in, ts, n_ty, n_tx, False), _tiles(t_out, ts, n_ty, n_tx, False),
@@ -731,7 +755,11 @@ def render(
     `"nearest"` (the paper's GPU lookups, `min_texel` as in `box_mean`). `surfaceness` (paper
     Eq. 10) and `shading` need the frustum's gradients (`method="frustum"`). `background`:
     an RGB colour composited behind (alpha becomes 1); default transparent black. `chunk`: slices
-    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries).
+    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries). Without tiles, an
+    image of more than `BAND_PIXELS` (65536) pixels runs in bands of whole rows one after
+    another, so that a gradient's residuals scale with the band, not the image (frustum, 300
+    slices: 0.39 GB of XLA temp at 512^2, 0.73 GB at 1024^2, against 1.12 and 4.49 GB in one
+    piece; forward and gradient as fast).
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share

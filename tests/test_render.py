@@ -247,6 +247,41 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
     assert_close(j1, j0, rtol=1e-10)
 
 
+@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch):
+    # without skipping, an image of more than BAND_PIXELS runs in bands of whole rows one after
+    # another (frustum bands share their edge row of corners): 20 x 18 px in 3 bands of 7 rows
+    # (the last one padded by a row) give the image, jvp and gradient of the one-piece render
+    vol = datasets.marschner_lobb(12, dtype=F64)
+    rng = np.random.default_rng(6)
+    tf = jaxvr.Grid.from_table(jnp.asarray(rng.uniform(0.0, 4, 16)),
+                               jnp.asarray(rng.uniform(0.1, 0.9, (16, 3))),
+                               domain=[(0, 1)], parameterization="bounded")
+    cam = look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(20, 18), width=4.0, dtype=F64)
+    target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
+    v = jnp.asarray(rng.normal(size=16))
+
+    def run(band_pixels):
+        monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS", band_pixels)
+        jax.clear_caches()  # render's own jit would reuse the other trace
+
+        def loss(raw_tau):
+            t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
+            img = render(vol, t, cam, method=method, n_slices=10, chunk=3, skip_empty=False)
+            return jnp.sum((img - target) ** 2), img
+
+        (_, img), g = jax.value_and_grad(loss, has_aux=True)(tf.raw_tau)
+        return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
+
+    img0, g0, j0 = run(1 << 30)
+    img1, g1, j1 = run(126)
+    assert float(img0[..., 3].max()) > 0.3
+    assert_close(img1, img0, atol=1e-12)
+    assert float(jnp.max(jnp.abs(g0))) > 0
+    assert_close(g1, g0, rtol=1e-10, atol=1e-12)
+    assert_close(j1, j0, rtol=1e-10)
+
+
 def test_gradient_wrt_volume_values_is_finite_and_matches_fd():
     vol = jaxvr.Volume(datasets.marschner_lobb(8, dtype=F64).fields, spacing=(2 / 7,) * 3,
                        origin=(-1, -1, -1))
