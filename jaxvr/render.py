@@ -290,10 +290,11 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
     return hits > 0
 
 
-# pixels of a band of rows: a render without skipping whose image has more runs in bands, one
-# after another, so that the residuals of a gradient's chunk scale with the band, not the image
-# (512^2 frustum, 100 slices: 1.06 GB of XLA temp in one piece, 0.30 GB in 2 halves and no
-# slower; forward times equal; docs/per-sample.md)
+# about the pixels of a band of rows (read by `render` at each call): an image rendered as one
+# tile that has more runs in bands, one after another, so that the residuals a gradient
+# recomputes per chunk scale with the band, not the image (512^2 frustum, 100 slices: 1.06 GB of
+# XLA temp in one piece, 0.31 GB in 4 bands of 128 rows, gradient no slower; forward within
+# 1-3%, on CPU; docs/per-sample.md). The carries kept per chunk still scale with the image.
 BAND_PIXELS = 1 << 16
 
 
@@ -340,6 +341,7 @@ def _chunked_slabs(depths, method: str, chunk: int):
 def _render_single(
     volume: Volume, table: IntegralTable, camera: Camera, depths, *, method, formula, eps,
     lookup, min_texel, surfaceness, shading, chunk, tile, skip_empty, early_termination,
+    band_pixels,
 ):
     dt = volume.dtype
     corners = method == "frustum"
@@ -350,8 +352,9 @@ def _render_single(
     ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
     n_ty, n_tx = -(-h // ts), -(-w // ts)
     single = n_ty * n_tx == 1  # one tile: the image itself, not padded to a square
-    # one tile of more than BAND_PIXELS runs in bands of whole rows, one after another
-    n_b = 1 if not single else max(1, min(h, -(-h * w // BAND_PIXELS)))
+    # one tile of more than `band_pixels` (BAND_PIXELS) runs in bands of whole rows, one after
+    # another
+    n_b = 1 if not single else max(1, min(h, -(-h * w // band_pixels)))
     bh = -(-h // n_b)
     n_b = -(-h // bh)
     hp, wp = ((n_b * bh, w) if n_b > 1 else (h, w)) if single else (n_ty * ts, n_tx * ts)
@@ -700,7 +703,7 @@ def _render_impl(volume, table, camera, depths, background, **static):
     _TRACES["render"] += 1
     layouts = static.pop("layouts")
     if layouts is not None:  # object-aligned slices (jaxvr.shearwarp)
-        for key in ("surfaceness", "shading", "tile"):
+        for key in ("surfaceness", "shading", "tile", "band_pixels"):
             static.pop(key)
         one = lambda cam: render_object(volume, table, cam, layouts, **static)  # noqa: E731
         img = jax.lax.map(one, camera) if camera.eye.ndim == 2 else one(camera)
@@ -755,11 +758,13 @@ def render(
     `"nearest"` (the paper's GPU lookups, `min_texel` as in `box_mean`). `surfaceness` (paper
     Eq. 10) and `shading` need the frustum's gradients (`method="frustum"`). `background`:
     an RGB colour composited behind (alpha becomes 1); default transparent black. `chunk`: slices
-    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries). Without tiles, an
-    image of more than `BAND_PIXELS` (65536) pixels runs in bands of whole rows one after
-    another, so that a gradient's residuals scale with the band, not the image (frustum, 300
-    slices: 0.39 GB of XLA temp at 512^2, 0.73 GB at 1024^2, against 1.12 and 4.49 GB in one
-    piece; forward and gradient as fast).
+    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries). Rendered as one
+    tile, an image of more than `BAND_PIXELS` (65536) pixels runs in bands of whole rows (about
+    that many pixels each) one after another, so that the residuals a gradient recomputes per
+    chunk scale with the band; the carries kept per chunk still scale with the image (frustum,
+    300 slices: 0.39 GB of XLA temp at 512^2, 0.73 GB at 1024^2, against 1.12 and 4.49 GB in one
+    piece; forward and gradient as fast on CPU). With `early_termination` and `tile=None` the
+    test is then per band.
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
@@ -865,7 +870,8 @@ def render(
                         formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
                         surfaceness=surfaceness, shading=shading, chunk=chunk,
                         tile=tile, skip_empty=bool(skip_empty),
-                        early_termination=float(early_termination), layouts=layouts)
+                        early_termination=float(early_termination), layouts=layouts,
+                        band_pixels=int(BAND_PIXELS))
 
 
 __all__ = ["METHODS", "SLICINGS", "Phong", "auto_tile", "bounding_sphere", "camera_at", "render",

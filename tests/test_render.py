@@ -261,9 +261,8 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
     target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
     v = jnp.asarray(rng.normal(size=16))
 
-    def run(band_pixels):
+    def run(band_pixels):  # read by render at each call, a static argument of its jit
         monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS", band_pixels)
-        jax.clear_caches()  # render's own jit would reuse the other trace
 
         def loss(raw_tau):
             t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
@@ -274,7 +273,9 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
         return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
 
     img0, g0, j0 = run(1 << 30)
+    traces = _TRACES["render"]
     img1, g1, j1 = run(126)
+    assert _TRACES["render"] > traces  # a trace of its own (with the bands)
     assert float(img0[..., 3].max()) > 0.3
     assert_close(img1, img0, atol=1e-12)
     assert float(jnp.max(jnp.abs(g0))) > 0
