@@ -298,22 +298,17 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
 BAND_PIXELS = 1 << 16
 
 
-def _bands(x, bh, n_b, corners):
-    """Split a padded image array `(n_b bh [+1], W [+1], ...)` into bands of rows
-    `(n_b, bh [+1], W [+1], ...)`; corner arrays give bands sharing their edge rows."""
+def _tiles(x, th, tw, n_ty, n_tx, corners):
+    """Split a padded image array `(n_ty th [+1], n_tx tw [+1], ...)` into tiles
+    `(T, th [+1], tw [+1], ...)`; corner arrays give overlapping tiles sharing their edges.
+    Tiles as wide as the array (bands of rows) take its rows only."""
     e = 1 if corners else 0
-    ri = np.arange(n_b)[:, None] * bh + np.arange(bh + e)[None]  # (n_b, bh+e)
-    return x[ri]
-
-
-def _tiles(x, ts, n_ty, n_tx, corners):
-    """Split a padded image array `(n_ty ts [+1], n_tx ts [+1], ...)` into tiles
-    `(T, ts [+1], ts [+1], ...)`; corner arrays give overlapping tiles sharing their edges."""
-    e = 1 if corners else 0
-    ri = (np.arange(n_ty)[:, None] * ts + np.arange(ts + e)[None])  # (n_ty, ts+e)
-    ci = (np.arange(n_tx)[:, None] * ts + np.arange(ts + e)[None])
-    t = x[ri[:, None, :, None], ci[None, :, None, :]]  # (n_ty, n_tx, ts+e, ts+e, ...)
-    return t.reshape(n_ty * n_tx, ts + e, ts + e, *x.shape[2:])
+    ri = (np.arange(n_ty)[:, None] * th + np.arange(th + e)[None])  # (n_ty, th+e)
+    if n_tx == 1 and tw + e == x.shape[1]:
+        return x[ri]
+    ci = (np.arange(n_tx)[:, None] * tw + np.arange(tw + e)[None])
+    t = x[ri[:, None, :, None], ci[None, :, None, :]]  # (n_ty, n_tx, th+e, tw+e, ...)
+    return t.reshape(n_ty * n_tx, th + e, tw + e, *x.shape[2:])
 
 
 def _chunked_slabs(depths, method: str, chunk: int):
@@ -357,7 +352,7 @@ def _render_single(
     n_b = 1 if not single else max(1, min(h, -(-h * w // band_pixels)))
     bh = -(-h // n_b)
     n_b = -(-h // bh)
-    hp, wp = ((n_b * bh, w) if n_b > 1 else (h, w)) if single else (n_ty * ts, n_tx * ts)
+    hp, wp = (n_b * bh, w) if single else (n_ty * ts, n_tx * ts)
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
     oc, dc = (x.astype(dt) for x in camera.rays(corners=False, size=(hp, wp)))
     lo, hi = volume.bounds
@@ -426,17 +421,18 @@ def _render_single(
             return jax.lax.cond(jnp.any(t_active), scan_all, lambda _: acc0, None)
         return scan_all(None)
 
+    def split(th, tw, n_y, n_x):  # the rays' arrays in tiles `(n_y n_x, th [+1], tw [+1], ...)`
+        return tuple(_tiles(a, th, tw, n_y, n_x, c) for a, c in
+                     ((org, corners), (drc, corners), (t_in, False), (t_out, False),
+                      (ray_len, False)))
+
     if single and n_b == 1:
         return render_tile((org, drc, t_in, t_out, ray_len, active[0]))
     if single:  # bands: the image's chunk test for each
-        banded = (_bands(org, bh, n_b, corners), _bands(drc, bh, n_b, corners),
-                  _bands(t_in, bh, n_b, False), _bands(t_out, bh, n_b, False),
-                  _bands(ray_len, bh, n_b, False), jnp.broadcast_to(active, (n_b, n_chunks)))
+        banded = (*split(bh, w, n_b, 1), jnp.broadcast_to(active, (n_b, n_chunks)))
         return jax.lax.map(render_tile, banded).reshape(hp, w, 4)[:h]
     # several tiles only with skipping or early termination (`use_tiles`)
-    tiled = (_tiles(org, ts, n_ty, n_tx, corners), _tiles(drc, ts, n_ty, n_tx, corners),
-             _tiles(t_in, ts, n_ty, n_tx, False), _tiles(t_out, ts, n_ty, n_tx, False),
-             _tiles(ray_len, ts, n_ty, n_tx, False), active)
+    tiled = (*split(ts, ts, n_ty, n_tx), active)
     out = _scheduled_tiles(tile_functions, tiled, (zs_c, zn_c, z0_c, z1_c), method=method,
                            early_termination=early_termination, n_fields=volume.n_fields, dt=dt)
     img = out.reshape(n_ty, n_tx, ts, ts, 4).transpose(0, 2, 1, 3, 4).reshape(hp, wp, 4)
