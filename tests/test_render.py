@@ -207,6 +207,18 @@ def test_loss_gradient_matches_finite_differences(method, ndim):
     assert_close(jvp, fd, rtol=1e-5, atol=1e-10)
 
 
+def _image_grad_jvp(vol, tf, cam, target, v, **kw):
+    """The render of `tf` with its extinction table `tf.raw_tau` as the variable: the image, the
+    gradient of the squared error to `target` and its jvp along `v`."""
+    def loss(raw_tau):
+        t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
+        img = render(vol, t, cam, n_slices=10, **kw)
+        return jnp.sum((img - target) ** 2), img
+
+    (_, img), g = jax.value_and_grad(loss, has_aux=True)(tf.raw_tau)
+    return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
+
+
 @pytest.mark.parametrize("method, batch_pixels, chunk", [("post", None, 2), ("frustum", None, 2),
                                                       ("frustum", 48, 3)])
 def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk,
@@ -226,15 +238,9 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
     cam = look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(20, 18), width=4.0, dtype=F64)
     target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
 
-    def loss(raw_tau, **kw):
-        t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
-        img = render(vol, t, cam, method=method, n_slices=10, chunk=chunk, **kw)
-        return jnp.sum((img - target) ** 2), img
-
     def run(**kw):
-        (val, img), g = jax.value_and_grad(lambda r: loss(r, **kw), has_aux=True)(tf.raw_tau)
-        jvp = jax.jvp(lambda r: loss(r, **kw)[0], (tf.raw_tau,), (jnp.asarray(tau > 0, F64),))
-        return img, g, jvp[1]
+        return _image_grad_jvp(vol, tf, cam, target, jnp.asarray(tau > 0, F64), method=method,
+                               chunk=chunk, **kw)
 
     img0, g0, j0 = run(tile=None, skip_empty=False)
     img1, g1, j1 = run(tile=4, skip_empty=True)
@@ -263,14 +269,8 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
 
     def run(band_pixels):  # read by render at each call, a static argument of its jit
         monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS", band_pixels)
-
-        def loss(raw_tau):
-            t = type(tf)(raw_tau, tf.raw_color, tf.domain, parameterization=tf.parameterization)
-            img = render(vol, t, cam, method=method, n_slices=10, chunk=3, skip_empty=False)
-            return jnp.sum((img - target) ** 2), img
-
-        (_, img), g = jax.value_and_grad(loss, has_aux=True)(tf.raw_tau)
-        return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
+        return _image_grad_jvp(vol, tf, cam, target, v, method=method, chunk=3,
+                               skip_empty=False)
 
     img0, g0, j0 = run(1 << 30)
     traces = _TRACES["render"]
