@@ -290,12 +290,16 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
     return hits > 0
 
 
-# about the pixels of a band of rows (read by `render` at each call): an image rendered as one
-# tile that has more runs in bands, one after another, so that the residuals a gradient
-# recomputes per chunk scale with the band, not the image (512^2 frustum, 100 slices: 1.06 GB of
-# XLA temp in one piece, 0.31 GB in 4 bands of 128 rows, gradient no slower; forward within
-# 1-3%, on CPU; docs/per-sample.md). The carries kept per chunk still scale with the image.
-BAND_PIXELS = 1 << 16
+# about the pixels of a band of rows, by method (read by `render` at each call): an image
+# rendered as one tile that has more runs in bands, one after another, so that the residuals a
+# gradient recomputes per chunk scale with the band, not the image (512^2 frustum, 100 slices:
+# 1.06 GB of XLA temp in one piece, 0.31 GB in 4 bands of 128 rows, gradient no slower; forward
+# within 1-3%, on CPU; docs/per-sample.md). The carries kept per chunk still scale with the
+# image. Post's bands are 4x larger: its samples are cheap, so that each band's kernels pay
+# XLA's fixed cost per kernel again (Table 1's scene at 512^2, skipping off: the forward in 4
+# bands 1.08x the time of one piece at 100 slices, 1.16x at 300), while its residuals are small
+# (gradient, 300 slices, 16 per chunk: 0.50 GB at 512^2 in one piece, 0.79 GB at 1024^2).
+BAND_PIXELS = {"post": 1 << 18, "segment": 1 << 16, "frustum": 1 << 16}
 
 
 def _tiles(x, th, tw, n_ty, n_tx, corners):
@@ -755,12 +759,14 @@ def render(
     Eq. 10) and `shading` need the frustum's gradients (`method="frustum"`). `background`:
     an RGB colour composited behind (alpha becomes 1); default transparent black. `chunk`: slices
     per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries). Rendered as one
-    tile, an image of more than `BAND_PIXELS` (65536) pixels runs in bands of whole rows (about
-    that many pixels each) one after another, so that the residuals a gradient recomputes per
-    chunk scale with the band; the carries kept per chunk still scale with the image (frustum,
-    300 slices: 0.39 GB of XLA temp at 512^2, 0.73 GB at 1024^2, against 1.12 and 4.49 GB in one
-    piece; forward and gradient as fast on CPU). With `early_termination` and `tile=None` the
-    test is then per band.
+    tile, an image of more than `BAND_PIXELS[method]` pixels (65536; post 262144) runs in bands
+    of whole rows (about that many pixels each) one after another, so that the residuals a
+    gradient recomputes per chunk scale with the band; the carries kept per chunk still scale
+    with the image (300 slices, 16 per chunk: frustum 0.39 GB of XLA temp at 512^2, 0.73 GB at
+    1024^2, against 1.12 and 4.49 GB in one piece, forward and gradient as fast on CPU; post,
+    whose cheap samples pay XLA's fixed cost per kernel again in each band, one piece at 512^2,
+    0.79 GB at 1024^2 against 2.01 GB in one piece). With `early_termination` and `tile=None`
+    the test is then per band.
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
@@ -867,7 +873,7 @@ def render(
                         surfaceness=surfaceness, shading=shading, chunk=chunk,
                         tile=tile, skip_empty=bool(skip_empty),
                         early_termination=float(early_termination), layouts=layouts,
-                        band_pixels=int(BAND_PIXELS))
+                        band_pixels=int(BAND_PIXELS[method]))
 
 
 __all__ = ["METHODS", "SLICINGS", "Phong", "auto_tile", "bounding_sphere", "camera_at", "render",

@@ -268,7 +268,8 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
     v = jnp.asarray(rng.normal(size=16))
 
     def run(band_pixels):  # read by render at each call, a static argument of its jit
-        monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS", band_pixels)
+        monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS",
+                            dict.fromkeys(jaxvr.METHODS, band_pixels))
         return _image_grad_jvp(vol, tf, cam, target, v, method=method, chunk=3,
                                skip_empty=False)
 
