@@ -295,10 +295,11 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
 # gradient recomputes per chunk scale with the band, not the image (512^2 frustum, 100 slices:
 # 1.06 GB of XLA temp in one piece, 0.31 GB in 4 bands of 128 rows, gradient no slower; forward
 # within 1-3%, on CPU; docs/per-sample.md). The carries kept per chunk still scale with the
-# image. Post's bands are 4x larger: its samples are cheap, so that each band's kernels pay
-# XLA's fixed cost per kernel again (Table 1's scene at 512^2, skipping off: the forward in 4
-# bands 1.08x the time of one piece at 100 slices, 1.16x at 300), while its residuals are small
-# (gradient, 300 slices, 16 per chunk: 0.50 GB at 512^2 in one piece, 0.79 GB at 1024^2).
+# image. Post's bands are 4x larger: a post sample costs more in smaller pieces (Table 1's
+# scene, 512^2, 300 slices, skipping off: 31-32 ns in 4 bands or a 128 x 512 image, 27-28 ns in
+# one piece; the forward in 4 bands 1.08x one piece at 100 slices, 1.16x at 300), while its
+# residuals are small (gradient, 16 slices per chunk: 0.50 GB at 512^2 in one piece, 0.79 GB
+# at 1024^2). Segment and frustum showed no such loss (frustum 0.85x, docs/perf.md).
 BAND_PIXELS = {"post": 1 << 18, "segment": 1 << 16, "frustum": 1 << 16}
 
 
@@ -764,8 +765,8 @@ def render(
     gradient recomputes per chunk scale with the band; the carries kept per chunk still scale
     with the image (300 slices, 16 per chunk: frustum 0.39 GB of XLA temp at 512^2, 0.73 GB at
     1024^2, against 1.12 and 4.49 GB in one piece, forward and gradient as fast on CPU; post,
-    whose cheap samples pay XLA's fixed cost per kernel again in each band, one piece at 512^2,
-    0.79 GB at 1024^2 against 2.01 GB in one piece). With `early_termination` and `tile=None`
+    whose samples cost more in smaller pieces, one piece at 512^2, 0.79 GB at 1024^2 against
+    2.01 GB in one piece). With `early_termination` and `tile=None`
     the test is then per band.
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
