@@ -13,7 +13,8 @@
 # Each section runs in a process of its own under its own time limit, so that one that fails
 # or runs long leaves the others' results. What comes back in $OUT (runs/gpu here when OUT is
 # unset): perf_gpu.md (Table 1, the gradient, the variants), env.txt, and one log per section.
-# With --small (128^2, 64 slices) it is a quick check of the script itself, on any machine.
+# With --small (128^2, 64 slices) it is a quick check of the script itself, on any machine
+# (tests/test_experiments.py, under -m slow, runs it so and checks what it wrote).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 CT=/usr/share/doc/invesalius-examples/examples/Cranium.inv3
@@ -41,7 +42,7 @@ git rev-parse HEAD >/dev/null 2>&1 || export JAXVR_COMMIT=$(cat .gpu/commit 2>/d
   date -u
   echo "commit: $(git rev-parse --short HEAD 2>/dev/null || echo "${JAXVR_COMMIT:-?}")"
   nvidia-smi 2>&1 || true
-  $py -c "import jax, sys; print(sys.version); print(jax.__version__, jax.devices())"
+  $py -c "import jax, sys; print('python', sys.version); print('jax', jax.__version__, jax.devices())"
 } > "$out/env.txt" 2>&1
 # section, time limit (s), repeats: Table 1 first (the figure item 5 asks for), then the
 # gradient, then the variants that say whether the CPU-tuned cuts suit the GPU
