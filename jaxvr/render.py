@@ -766,8 +766,7 @@ def render(
     with the image (300 slices, 16 per chunk: frustum 0.39 GB of XLA temp at 512^2, 0.73 GB at
     1024^2, against 1.12 and 4.49 GB in one piece, forward and gradient as fast on CPU; post,
     whose samples cost more in smaller pieces, one piece at 512^2, 0.79 GB at 1024^2 against
-    2.01 GB in one piece). With `early_termination` and `tile=None`
-    the test is then per band.
+    2.01 GB in one piece). With `early_termination` and `tile=None` the test is then per band.
 
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
