@@ -13,7 +13,7 @@ time_vs_error:
   methods: [post, segment, frustum]
   formulas: [kraus]
   lookups: [linear, nearest]
-  n_slices: [32, 64, 128, 256]
+  n_slices: [32, 64, 128, 224, 256]
   tf_resolutions: [64]
   reference_subpixels: 1
   slicings: [view, object]
