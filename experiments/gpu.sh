@@ -8,7 +8,8 @@
 #   here:   bash experiments/gpu.sh --prepare   (before each call: it records the commit too,
 #           since the working tree travels without .git)
 #   then:   the device tool's run, command "bash experiments/gpu.sh", carry [".gpu"],
-#           timeout_s 560
+#           timeout_s 480 (the limits below add up to 460 s: with a machine's start, about
+#           10 of a session's 15 device minutes)
 #
 # Each section runs in a process of its own under its own time limit, so that one that fails
 # or runs long leaves the others' results. What comes back in $OUT (runs/gpu here when OUT is
@@ -42,14 +43,15 @@ git rev-parse HEAD >/dev/null 2>&1 || export JAXVR_COMMIT=$(cat .gpu/commit 2>/d
   date -u
   echo "commit: $(git rev-parse --short HEAD 2>/dev/null || echo "${JAXVR_COMMIT:-?}")"
   nvidia-smi 2>&1 || true
-  $py -c "import jax, sys; print('python', sys.version); print('jax', jax.__version__, jax.devices())"
+  timeout 60 $py -c "import jax, sys; print('python', sys.version); print('jax', jax.__version__, jax.devices())"
 } > "$out/env.txt" 2>&1
 # section, time limit (s), repeats: Table 1 first (the figure item 5 asks for), then the
 # gradient, then the variants that say whether the CPU-tuned cuts suit the GPU
-for spec in "table1 200 5" "gradients 200 3" "variants 130 3"; do
+for spec in "table1 150 5" "gradients 150 3" "variants 100 3"; do
   set -- $spec
   echo "== $1 (limit $2 s)"
-  timeout "$2" $py experiments/perf.py "${small[@]}" "${ct[@]}" --sections "$1" \
+  timeout "$2" $py experiments/perf.py ${small[@]+"${small[@]}"} ${ct[@]+"${ct[@]}"} \
+    --sections "$1" \
     --repeats "$3" --out "$out/perf_gpu.md" > "$out/$1.log" 2>&1
   echo "rc=$?"
   tail -n 20 "$out/$1.log"

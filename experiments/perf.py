@@ -297,7 +297,9 @@ def variants(res, n_slices, repeats, lines):
             (f"skipping, {auto}-px tiles, batches of {16 * r.BATCH_PIXELS} px", {},
              {"BATCH_PIXELS": 16 * r.BATCH_PIXELS}),
             ("skipping, 128-px tiles", {"tile": 128}, {}),
-            (f"one tile in bands of {r.BAND_PIXELS[m]} px (tile=None)", {"tile": None}, {}),
+            (f"one tile in bands of {r.BAND_PIXELS[m]} px (tile=None"
+             + ("; one band at this size)" if res * res <= r.BAND_PIXELS[m] else ")"),
+             {"tile": None}, {}),
             ("one tile in one piece", {"tile": None},
              {"BAND_PIXELS": dict.fromkeys(jaxvr.METHODS, res * res)}),
         )
