@@ -23,6 +23,7 @@ Run: python experiments/perf.py [--small] [--out docs/perf.md] [--ct-head PATH]
 """
 
 import argparse
+import contextlib
 import os
 import platform
 import subprocess
@@ -46,6 +47,22 @@ def best_time(f, repeats):
         jax.block_until_ready(f())
         runs.append(time.perf_counter() - t0)
     return min(runs), first - min(runs)
+
+
+@contextlib.contextmanager
+def patched(module, **attrs):
+    """`module`'s attributes set to `attrs` while the block runs, jax's caches cleared on entry
+    and exit: code read at trace time must be traced afresh with them, and again without."""
+    saved = {k: getattr(module, k) for k in attrs}
+    jax.clear_caches()
+    for k, v in attrs.items():
+        setattr(module, k, v)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(module, k, v)
+        jax.clear_caches()
 
 
 CT_HEAD = None  # --ct-head: a copy of Cranium.inv3 elsewhere (default: the Debian package's)
@@ -250,7 +267,6 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
               "| XLA temp buffers of the gradient (GB) | gradient, scalar scatter-adds (s) "
               "| row / scalar |", "|---|---|---|---|---|---|---|"]
     integrals = sys.modules["jaxvr.integrals"]
-    rows_planes = integrals._gather_planes
     for chunk in (4, 16):
         def loss(tf, vol, chunk=chunk):
             return jnp.sum(jaxvr.render(vol, tf, cam, method="frustum", n_slices=n_slices,
@@ -265,13 +281,9 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         # caches cleared so that no jaxpr traced with the other reads is reused, either way)
         # (`_scalar_reads`: the same reads without the derivative rule)
         grad_s = jax.jit(jax.grad(loss))
-        jax.clear_caches()
-        integrals._gather_planes = lambda arr, idx: integrals._scalar_reads(arr, tuple(idx))
-        try:
+        scalar = lambda arr, idx: integrals._scalar_reads(arr, tuple(idx))  # noqa: E731
+        with patched(integrals, _gather_planes=scalar):
             ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
-        finally:
-            integrals._gather_planes = rows_planes
-            jax.clear_caches()
         lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} | "
                      f"{ts:.3f} | {tg / ts:.2f} |")
         print(lines[-1], flush=True)
@@ -305,19 +317,12 @@ def variants(res, n_slices, repeats, lines):
         )
         base = t0 = None
         for label, kw, consts in cases:
-            saved = {k: getattr(r, k) for k in consts}
-            for k, v in consts.items():
-                setattr(r, k, v)
-            jax.clear_caches()  # BATCH_PIXELS is read at trace time: no trace may be reused
-            try:
+            # BATCH_PIXELS is read at trace time: `patched` clears the traces
+            with patched(r, **consts):
                 f = jax.jit(lambda vol, tf, m=m, kw=kw: jaxvr.render(vol, tf, cam, method=m,
                                                                      n_slices=n_slices, **kw))
                 run, comp = best_time(lambda f=f: f(vol, tf), repeats)
                 img = np.asarray(f(vol, tf))
-            finally:
-                for k, v in saved.items():
-                    setattr(r, k, v)
-                jax.clear_caches()
             if base is None:
                 base, t0 = img, run
             lines.append(f"| {m} | {label} | {run:.4f} | {comp:.1f} | {run / t0:.2f} | "

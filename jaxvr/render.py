@@ -292,14 +292,12 @@ def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt
 
 # about the pixels of a band of rows, by method (read by `render` at each call): an image
 # rendered as one tile that has more runs in bands, one after another, so that the residuals a
-# gradient recomputes per chunk scale with the band, not the image (512^2 frustum, 100 slices:
-# 1.06 GB of XLA temp in one piece, 0.31 GB in 4 bands of 128 rows, gradient no slower, on CPU;
-# docs/per-sample.md). The carries kept per chunk still scale with the image. Post's bands are
-# 4x larger: a post sample costs more in smaller pieces (Table 1's
-# scene, 512^2, 300 slices, skipping off: 31-32 ns in 4 bands or a 128 x 512 image, 27-28 ns in
-# one piece; the forward in 4 bands 1.08x one piece at 100 slices, 1.16x at 300), while its
-# residuals are small (gradient, 16 slices per chunk: 0.50 GB at 512^2 in one piece, 0.79 GB
-# at 1024^2). Segment and frustum showed no such loss (frustum 0.85x, docs/perf.md).
+# gradient recomputes per chunk scale with the band, not the image (memory figures in `render`'s
+# docstring; the carries kept per chunk still scale with the image). Post's bands are 4x
+# larger: a post sample costs more in smaller pieces (Table 1's scene, 512^2, 300 slices,
+# skipping off: 31-32 ns in 4 bands or a 128 x 512 image, 27-28 ns in one piece; the forward in
+# 4 bands 1.08x one piece at 100 slices, 1.16x at 300), while its residuals are small. Segment
+# and frustum showed no such loss (frustum 0.85x, docs/perf.md; docs/per-sample.md).
 BAND_PIXELS = {"post": 1 << 18, "segment": 1 << 16, "frustum": 1 << 16}
 
 
