@@ -31,7 +31,13 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .camera import Camera, camera_at
-from .integrals import IntegralTable, box_mean, integral_table, point_value_planes
+from .integrals import (
+    IntegralTable,
+    _prefix_tables,
+    box_mean,
+    integral_table,
+    point_value_planes,
+)
 from .preintegrate import (
     DEFAULT_EPS,
     absolute_eps,
@@ -237,27 +243,45 @@ def _brick_ranges(volume: Volume):
     return lo, hi, box_lo.reshape(-1, 3), box_hi.reshape(-1, 3)
 
 
-def _nonempty_bricks(volume, table, dt):
+def _nonempty_bricks(volume, table, dt, tolerance=0.0):
     """Which bricks can hold TF mass: `(B,)` bool, with their world boxes `(B, 3)` (lower,
     upper). A brick is empty when the TF's mean extinction over its value range, widened by one
-    bin on each side (for linear and nearest lookups), is exactly 0 (`box_mean`)."""
+    bin on each side (for linear and nearest lookups), is exactly 0 (`box_mean`); with
+    `tolerance = t > 0` when no bin of that range has an extinction above `t / L` (`L` the
+    diagonal of the box of voxel centres, the longest a ray runs inside the volume), so that the
+    skipped samples of any ray add up to an optical depth of at most `t`."""
     lo, hi, box_lo, box_hi = _brick_ranges(volume)
     nf = volume.n_fields
     widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
                                                           strict=True)], dt)
     vlo = lo.reshape(nf, -1).T - widen[None]
     vhi = hi.reshape(nf, -1).T + widen[None]
+    if tolerance > 0:
+        b_lo, b_hi = (np.asarray(b, np.float64) for b in volume.bounds)
+        tau_min = float(tolerance) / max(float(np.linalg.norm(b_hi - b_lo)), 1e-30)
+        table = _significant_bins(table, tau_min)
     return box_mean(table, vlo, vhi)[:, 0] > 0, box_lo, box_hi
 
 
-def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt):
+def _significant_bins(table: IntegralTable, tau_min: float) -> IntegralTable:
+    """The one-channel integral table of the indicator `tau > tau_min` of `table`'s bins (its
+    box mean is > 0 exactly where some bin of the box has such an extinction)."""
+    tau = jax.lax.stop_gradient(table.table[..., 0])
+    ind = (tau > tau_min).astype(tau.dtype)
+    prefix, _ = _prefix_tables(ind, jnp.zeros(ind.shape + (0,), ind.dtype))
+    return IntegralTable(prefix, jnp.ones((), ind.dtype), table.domain, table.shape)
+
+
+def _active_chunks(volume, table, camera, ts, n_ty, n_tx, chunk_lo, chunk_hi, dt,
+                   tolerance=0.0):
     """Which `(tile, chunk)` pairs can see a non-empty brick: `(T, C)` bool.
 
     A brick is empty when the TF's mean extinction over its value range, widened by one bin on
     each side (for linear and nearest lookups), is exactly 0 (`box_mean` from the integral
     table). A pair is active when a non-empty brick's screen footprint (plus a 2-pixel margin)
-    meets the tile and its depth range meets the chunk's slab."""
-    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dt)
+    meets the tile and its depth range meets the chunk's slab. `tolerance`: see
+    `_nonempty_bricks`."""
+    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dt, tolerance)
     corners = np.stack([np.where(np.array(c)[None, :] > 0, box_hi, box_lo)
                         for c in np.ndindex(2, 2, 2)], axis=1)  # (B, 8, 3)
     rel = jnp.asarray(corners, dt) - camera.eye.astype(dt)[None, None]
@@ -339,7 +363,7 @@ def _chunked_slabs(depths, method: str, chunk: int):
 def _render_single(
     volume: Volume, table: IntegralTable, camera: Camera, depths, *, method, formula, eps,
     lookup, min_texel, surfaceness, shading, chunk, tile, skip_empty, early_termination,
-    band_pixels,
+    band_pixels, empty_tolerance,
 ):
     dt = volume.dtype
     corners = method == "frustum"
@@ -374,7 +398,7 @@ def _render_single(
     n_tiles = n_ty * n_tx
     if skip_empty:
         active = _active_chunks(volume, table, camera, ts, n_ty, n_tx, jnp.min(z0_c, 1),
-                                jnp.max(z1_c, 1), dt)
+                                jnp.max(z1_c, 1), dt, empty_tolerance)
     else:
         active = jnp.ones((n_tiles, n_chunks), bool)
 
@@ -743,6 +767,7 @@ def render(
     chunk: int = 16,
     tile: int | str | None = "auto",
     skip_empty: bool = True,
+    empty_tolerance: float = 0.0,
     early_termination: float = 0.0,
     slicing: str = "view",
     oversample: int = 1,
@@ -771,7 +796,14 @@ def render(
     their edge samples, so a tile size `t` samples `(1 + 1/t)^2` times the corner grid). With
     `skip_empty` a chunk of slices is skipped in a tile when no non-empty brick of 8^3 voxels
     (mean TF extinction over its value range exactly 0, from the integral table) projects into
-    the tile within the chunk's depth range: the image is unchanged. `early_termination=t > 0`
+    the tile within the chunk's depth range: the image is unchanged. A TF that is nowhere exactly
+    0 (a Gaussian mixture, a fitted TF) leaves no brick empty; `empty_tolerance=t > 0` counts a
+    brick as empty when no TF bin of its value range has an extinction above `t / L` (`L` the
+    diagonal of the box of voxel centres): the samples skipped on any ray then add up to an
+    optical depth of at most `t`, so each pixel's alpha changes by at most `1 - e^-t` and each
+    colour channel by at most `t c + (e^t - 1) C` (`c` the largest colour channel a sample can
+    take, `C` the pixel's value), about `2 t` for colours <= 1 (not with `surfaceness`, which
+    rescales the extinction). `early_termination=t > 0`
     skips a tile's remaining chunks once every pixel's opacity is >= 1 - t: each pixel then
     changes by at most t. Each chunk runs on its active tiles only, a batch of tiles at a time
     (`_scheduled_tiles`), so small tiles skip finely at no extra cost per tile; `"auto"` (the
@@ -863,6 +895,11 @@ def render(
     tile = resolve_tile(tile, camera.image_size)
     if not 0.0 <= float(early_termination) < 1.0:
         raise ValueError(f"early_termination must be in [0, 1), got {early_termination}")
+    if not 0.0 <= float(empty_tolerance) < 1.0:
+        raise ValueError(f"empty_tolerance must be in [0, 1), got {empty_tolerance}")
+    if float(empty_tolerance) > 0 and surfaceness is not None:
+        raise ValueError("empty_tolerance bounds the skipped optical depth by the TF's extinction, "
+                         "which surfaceness (Eq. 10) rescales: use empty_tolerance=0 with it")
     if layouts is None:
         n_steps = depths.shape[-1] - (0 if method == "post" else 1)
     chunk = max(1, min(int(chunk), n_steps))
@@ -870,6 +907,7 @@ def render(
                         formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
                         surfaceness=surfaceness, shading=shading, chunk=chunk,
                         tile=tile, skip_empty=bool(skip_empty),
+                        empty_tolerance=float(empty_tolerance) if skip_empty else 0.0,
                         early_termination=float(early_termination), layouts=layouts,
                         band_pixels=int(BAND_PIXELS[method]))
 

@@ -327,13 +327,13 @@ def _bilinear_zero(img, u, w):
     return out
 
 
-def nonempty_slices(volume: Volume, table, dtype):
+def nonempty_slices(volume: Volume, table, dtype, tolerance: float = 0.0):
     """Slice-coordinate ranges `(B, 2)` of the bricks whose TF mass is not zero (empty bricks
     get `(+inf, -inf)`) along each world axis: a dict axis -> ranges. The bricks are classified
-    once (`render._nonempty_bricks`), for every axis."""
+    once (`render._nonempty_bricks`, with its `tolerance`), for every axis."""
     from .render import _nonempty_bricks
 
-    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype)
+    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype, tolerance)
     out = {}
     for axis in range(3):
         o, s = volume.origin[axis], volume.spacing[axis]
@@ -348,7 +348,8 @@ def render_object(volume, table, camera, layouts, **static):
     """Object-aligned rendering of one orthographic camera: RGBA `(H, W, 4)`. With several
     principal-axis `layouts` the axis is chosen at run time (`lax.switch`)."""
     dt = volume.dtype
-    ranges = nonempty_slices(volume, table, dt) if static["skip_empty"] else \
+    tolerance = static.pop("empty_tolerance")
+    ranges = nonempty_slices(volume, table, dt, tolerance) if static["skip_empty"] else \
         {a: jnp.zeros((1, 2), dt) for a in range(3)}
     branches = [
         (lambda cam, lay=lay: _render_axis(volume, table, cam, lay, ranges[lay[0]], **static))

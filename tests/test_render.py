@@ -563,6 +563,60 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
     assert 0 < float(jnp.mean(active)) < 0.9
 
 
+@pytest.mark.parametrize(("method", "slicing"), [("post", "view"), ("frustum", "view"),
+                                               ("segment", "object")])
+def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, slicing):
+    # bone plus a haze that is nowhere 0: exact skipping finds no empty brick, a tolerance does
+    vol, _ = _ct_or_ml()
+    lo, hi = (np.asarray(b, np.float64) for b in vol.bounds)
+    diag = float(np.linalg.norm(hi - lo))
+    haze = 2e-3 / diag  # a ray through the whole box gathers an optical depth of 2e-3
+    s = (np.arange(64) + 0.5) / 64
+    tau = np.where(s > 0.5, 3.0, haze)
+    col = np.tile([[0.9, 0.8, 0.7]], (64, 1))
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0, 1)], parameterization="bounded")
+    c = np.asarray(vol.center)
+    cam = look_at(c + np.array([0.3, -2.0, 0.5]) * vol.diagonal, c, image_size=(40, 40),
+                  width=vol.diagonal * 0.9)
+    kw = dict(method=method, n_slices=40, slicing=slicing, chunk=4)
+    if slicing == "view":
+        kw["tile"] = 16
+    plain = np.asarray(render(vol, tf, cam, skip_empty=False, **kw))
+    exact = np.asarray(render(vol, tf, cam, **kw))
+    t = 4e-3  # twice the haze's whole-box optical depth: every hazy brick counts as empty
+    fast = np.asarray(render(vol, tf, cam, empty_tolerance=t, **kw))
+    assert float(plain[..., 3].max()) > 0.5
+    np.testing.assert_allclose(exact, plain, atol=1e-6)
+    diff = np.abs(fast - plain)
+    assert float(diff.max()) > 1e-5  # the haze was skipped somewhere
+    # half its whole-box optical depth: the haze is kept, the image unchanged
+    kept = np.asarray(render(vol, tf, cam, empty_tolerance=1e-3, **kw))
+    np.testing.assert_allclose(kept, plain, atol=1e-6)
+    assert float(diff[..., 3].max()) <= -np.expm1(-t) + 1e-6
+    bound = t * 0.9 + np.expm1(t) * plain[..., :3] + 1e-6
+    assert np.all(diff[..., :3] <= bound)
+    from jaxvr.integrals import integral_table
+    from jaxvr.render import _nonempty_bricks
+
+    table = integral_table(tf)
+    assert bool(jnp.all(_nonempty_bricks(vol, table, jnp.float32)[0]))
+    assert float(jnp.mean(_nonempty_bricks(vol, table, jnp.float32, t)[0])) < 0.9
+
+
+def test_empty_tolerance_is_checked():
+    vol = datasets.marschner_lobb(12)
+    cam = look_at((2.0, -1.5, 1.0), (0, 0, 0), image_size=(8, 8))
+    tf = jaxvr.Grid.from_table(jnp.ones((8,)), jnp.ones((8, 3)), domain=[(0, 1)],
+                               parameterization="bounded")
+    for bad in (-1e-3, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="empty_tolerance"):
+            render(vol, tf, cam, empty_tolerance=bad)
+    chi = jaxvr.Surfaceness(jnp.full((1, 8), 0.5), domain=[(0, 1)])
+    with pytest.raises(ValueError, match="empty_tolerance"):
+        render(vol, tf, cam, surfaceness=chi, empty_tolerance=1e-3)
+
+
 @pytest.mark.parametrize("shape", [(16, 16, 16), (9, 17, 33), (20, 7, 8), (2, 3, 2)])
 def test_brick_value_ranges_match_a_loop_over_the_bricks(shape):
     # brick b covers voxels [8 b, min(8 b + 8, n - 1)] per axis (overlapping by one voxel)
