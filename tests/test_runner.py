@@ -339,6 +339,32 @@ def test_time_vs_error_object_slicing_rows(tmp_path):
     assert all(r[1] < 0.2 and r[2] > 0 for r in rows), rows
 
 
+def test_time_vs_error_sweeps_the_bounded_skips(tmp_path, monkeypatch):
+    """`empty_tolerances` and `early_terminations` add one family per nonzero combination, each
+    rendered with its values."""
+    seen = []
+    real = jaxvr.render
+
+    def spy(*args, **kw):
+        seen.append((kw.get("empty_tolerance", 0.0), kw.get("early_termination", 0.0)))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(jaxvr, "render", spy)
+    cfg = parse_config({"kind": "time_vs_error", "time_vs_error": {
+        "scenes": [{"name": "marschner_lobb", "size": 8, "image_size": 8, "tf_resolution": 8}],
+        "methods": ["post"], "n_slices": [8], "tf_resolutions": [8],
+        "reference_subpixels": 1, "peers": [], "empty_tolerances": [0.0, 0.4],
+        "early_terminations": [0.0, 0.1], "error_levels": [1.0], "repeats": 1}})
+    d = runner.run(cfg, tmp_path, progress=False)
+    rows = _metrics_table(d, "all_variants")["rows"]
+    assert [r[1] for r in rows] == ["post", "post stop@0.1", "post empty<=0.4",
+                                    "post empty<=0.4 stop@0.1"]
+    assert set(seen) == {(0.0, 0.0), (0.0, 0.1), (0.4, 0.0), (0.4, 0.1)}
+    uid = "marschner_lobb.post.none.linear.empty0.4.stop0.1.r8.s8"
+    unit = runner.read_json(d / "units" / f"{uid}.json")
+    assert (unit["empty_tolerance"], unit["early_termination"]) == (0.4, 0.1)
+
+
 @pytest.mark.parametrize("methods, formulas, expected", [
     (["segment"], ["kraus"], [["segment", "kraus"]]),
     pytest.param(["post", "segment", "frustum"], ["kraus", "engel", "exact"],

@@ -136,6 +136,13 @@ class TimeVsErrorConfig:
                                        "orthographic cameras)")
     oversample: tuple[int, ...] = _f((1,), ge=1, le=8, nonempty=True,
                                      doc="intermediate-image pixels per voxel (object slicing)")
+    empty_tolerances: tuple[float, ...] = _f(
+        (0.0,), ge=0.0, le=0.5, nonempty=True,
+        doc="render's empty_tolerance (bricks whose TF extinction stays below t / box diagonal "
+            "are skipped; each pixel within ~2 t)")
+    early_terminations: tuple[float, ...] = _f(
+        (0.0,), ge=0.0, le=0.5, nonempty=True,
+        doc="render's early_termination (a tile stops once every pixel's opacity is >= 1 - t)")
 
 
 @dataclass(frozen=True)

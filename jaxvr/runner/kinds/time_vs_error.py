@@ -26,6 +26,7 @@ that holds several peers maps their names to such objects in a dict `PEERS`.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 import time
 from pathlib import Path
@@ -73,7 +74,10 @@ def family(r) -> str:
     f = "" if r["formula"] == "-" else f" {r['formula']}"
     lk = "" if r["lookup"] == "linear" else f" {r['lookup']}"
     sl = "" if r.get("slicing", "view") == "view" else f" [{r['slicing']}]"
-    return f"{r['method']}{f}{lk}{sl}"
+    sk = "".join(f" {tag}{r[k]:g}" for k, tag in (("empty_tolerance", "empty<="),
+                                                  ("early_termination", "stop@"))
+                 if r.get(k))
+    return f"{r['method']}{f}{lk}{sl}{sk}"
 
 
 def run(ctx, cfg):
@@ -130,11 +134,14 @@ def _scene(ctx, t, key, scene, peers):
                 slicings += [("object", m) for m in t.oversample]
         for (m, f, lk) in valid_combos(t.methods, t.formulas, t.lookups):
             for sl, os_ in slicings:
-                for n in t.n_slices:
-                    tag = "" if sl == "view" else f".object{os_}"
-                    uid = f"{key}.{m}.{'none' if f == '-' else f}.{lk}{tag}.r{res}.s{n}"
-                    items.append((uid, _method_unit(scene, table, ref, t.repeats, m, f, lk, res,
-                                                    n, key, uid, sl, os_)))
+                for et, stop in itertools.product(t.empty_tolerances, t.early_terminations):
+                    for n in t.n_slices:
+                        tag = "" if sl == "view" else f".object{os_}"
+                        tag += f".empty{et:g}" if et else ""
+                        tag += f".stop{stop:g}" if stop else ""
+                        uid = f"{key}.{m}.{'none' if f == '-' else f}.{lk}{tag}.r{res}.s{n}"
+                        items.append((uid, _method_unit(scene, table, ref, t.repeats, m, f, lk,
+                                                        res, n, key, uid, sl, os_, et, stop)))
         for name, mod in peers.items():
             why = mod.unavailable(scene.ndim) if hasattr(mod, "unavailable") else None
             if why:
@@ -156,16 +163,21 @@ def _scene(ctx, t, key, scene, peers):
 
 
 def _method_unit(scene, table, ref, repeats, m, f, lk, res, n, key, uid, slicing="view",
-                 oversample=1):
+                 oversample=1, empty_tolerance=0.0, early_termination=0.0):
     def unit():
         kw = {} if m == "post" else {"formula": f}
         if slicing == "object":
             kw.update(slicing="object", oversample=oversample)
+        if empty_tolerance:
+            kw["empty_tolerance"] = empty_tolerance
+        if early_termination:
+            kw["early_termination"] = early_termination
         img, tm = timed(lambda: jaxvr.render(scene.volume, table, scene.camera, method=m,
                                              n_slices=n, lookup=lk, **kw), repeats)
         img = np.asarray(img)
         return {"scene": key, "method": m, "formula": f, "lookup": lk, "peer": None,
                 "slicing": slicing if slicing == "view" else f"object m{oversample}",
+                "empty_tolerance": empty_tolerance, "early_termination": early_termination,
                 "tf_resolution": res, "n_slices": n, **errors(img, ref), **tm, "image": uid,
                 "_images": {uid: img}}
     return unit
