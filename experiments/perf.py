@@ -199,6 +199,42 @@ def skipping(res, n_slices, repeats, lines):
               "Skipping cannot beat 1 / active pairs over the same tiled renderer, whatever a "
               "chunk costs.", ""]
     tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname, tile)
+    tolerances(vol, name, cam, n_slices, repeats, lines, s, tile)
+
+
+def tolerances(vol, name, cam, n_slices, repeats, lines, s, tile):
+    """A TF nowhere exactly 0 (Gaussian skin and bone): exact skipping finds no empty brick,
+    `empty_tolerance` counts the near-empty ones as empty, within its bound."""
+    tau = 2.0 * np.exp(-0.5 * ((s - 900) / 150) ** 2) + 0.05 * np.exp(-0.5 * ((s + 300) / 120) ** 2)
+    col = np.where((s > 400)[:, None], [0.95, 0.93, 0.85], [0.85, 0.55, 0.45])
+    tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
+                               domain=[(0, 1)], parameterization="bounded")
+    ratio = float(tau.min() / tau.max())
+    lines += [f"A TF nowhere exactly 0 ({name}: Gaussian skin and bone, smallest / largest "
+              f"extinction {ratio:.0e}), frustum, {n_slices} slices, {tile}-px tiles, 8-slice "
+              "chunks: exact skipping finds no empty brick; `empty_tolerance=t` counts a brick "
+              "as empty when no bin of its value range exceeds t / (the box diagonal), each "
+              "pixel within alpha 1 - e^-t and colour t c + (e^t - 1) C (about 2 t here):", "",
+              "| empty_tolerance | time (s) | speed-up over no skipping | max diff "
+              "| non-empty bricks |", "|---|---|---|---|---|"]
+    render_mod = sys.modules["jaxvr.render"]
+    table = jaxvr.integral_table(tf)
+    plain = jax.jit(lambda v, t: jaxvr.render(v, t, cam, method="frustum", n_slices=n_slices,
+                                              tile=None, skip_empty=False))
+    ref = plain(vol, tf)
+    t_plain = best_time(lambda: plain(vol, tf), repeats)[0]
+    lines.append(f"| no skipping | {t_plain:.3f} | 1.00x | 0 | - |")
+    for tol in (0.0, 1e-4, 1e-3):
+        f = jax.jit(lambda v, t, tol=tol: jaxvr.render(
+            v, t, cam, method="frustum", n_slices=n_slices, tile=tile, chunk=8,
+            empty_tolerance=tol))
+        img = f(vol, tf)
+        tt = best_time(lambda f=f: f(vol, tf), repeats)[0]
+        ne = float(jnp.mean(render_mod._nonempty_bricks(vol, table, jnp.float32, tol)[0]))
+        lines.append(f"| {tol:g} | {tt:.3f} | {t_plain / tt:.2f}x | "
+                     f"{float(jnp.max(jnp.abs(img - ref))):.1e} | {ne:.3f} |")
+        print(lines[-1], flush=True)
+    lines.append("")
 
 
 def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname, default):
