@@ -487,8 +487,14 @@ def resolve_tile(tile, image_size) -> int | None:
 
 
 # pixels per batch of tiles in `_scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
-# so a batch of small tiles shares one launch
+# so a batch of small tiles shares one launch. Post runs full batches of BIG_BATCHES x
+# BATCH_PIXELS first, then full ones of BATCH_PIXELS, then the rest in batches of BATCH_PIXELS
+# / 8: its samples are cheap, so the fixed cost weighs (the CT head at 512^2 with every pair
+# active: 1.65x the one-piece time in 16384-px batches, 1.27x in 65536-px ones; 65536-px
+# batches alone made Table 1's post 1.19x slower, where few tiles are active). Segment and
+# frustum gained 0-4% and lost up to 6% with them (docs/per-sample.md), and keep one size.
 BATCH_PIXELS = 16384
+BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
 
 
 def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_fields, dt):
@@ -499,9 +505,10 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     The tiles' accumulators (and sample buffers) are the state of a scan over the `C` chunks.
     In chunk `c` the tiles with `active[:, c]` (and, with `early_termination = t`, not yet of
     opacity >= 1 - t everywhere) are moved to the front of a tile order and run in full
-    batches of `kb = BATCH_PIXELS / ts^2` tiles (`vmap`), then the rest in batches of `kb / 8`
-    (XLA on CPU runs each kernel at a fixed cost, so that small batches throughout cost as much
-    as one size of large ones leaves empty), each batch under a `cond` that passes the state
+    batches of `BIG_BATCHES[method] kb` tiles, then full ones of `kb = BATCH_PIXELS / ts^2` tiles
+    (`vmap`), then the rest in batches of `kb / 8` (XLA on CPU runs each kernel at a fixed
+    cost, so that small batches throughout cost as much as one size of large ones leaves
+    empty), each batch under a `cond` that passes the state
     through when it holds no active tile, and writes its tiles back in place (the batches of a
     chunk hold disjoint tiles). A tile's sample buffers go stale in the chunks it skips and are
     sampled afresh (2 slices; post 1) in the next chunk it runs. So a skipped
@@ -517,8 +524,9 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     org, drc, t_in, t_out, t_len, active = tiled
     n_t, ts = t_in.shape[0], t_in.shape[1]
     kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
-    kb_small = max(1, kb // 8)
-    n_b = -(-n_t // kb)
+    # batch sizes in tiles, largest first: full batches of each but the last, which takes the
+    # rest
+    sizes = sorted({min(n_t, BIG_BATCHES[method] * kb), kb, max(1, kb // 8)}, reverse=True)
     post = method == "post"
     corner = org.shape[1]
     buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)
@@ -561,7 +569,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
         # batches resample
         key = jnp.where(go, 0, 2) + fresh.astype(jnp.int32)
         order = jnp.argsort(key, stable=True).astype(jnp.int32)
-        order = jnp.concatenate([order, jnp.full((n_b * kb + kb - n_t,), n_t - 1, jnp.int32)])
+        # padded so that no batch's slice runs past the end (a dynamic slice would be shifted)
+        order = jnp.concatenate([order, jnp.full((2 * sizes[0],), n_t - 1, jnp.int32)])
         valid = jnp.arange(order.shape[0], dtype=jnp.int32) < n
 
         def one_batch(st, start, size, go_b):
@@ -585,18 +594,20 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
 
             return jax.lax.cond(go_b, run, lambda st: st, st)
 
-        # full batches of kb tiles, then the rest in batches of kb_small: a kernel costs XLA
-        # on CPU a fixed time, so small batches throughout cost as much as the slots that
-        # one size of large batches leaves empty
-        n_full = n // kb
-        st = jax.lax.scan(lambda st, j: (one_batch(st, j * kb, kb, j < n_full), None),
-                          (acc, prev, cur), jnp.arange(n_b, dtype=jnp.int32))[0]
-        if kb_small < kb:
-            rest0 = n_full * kb
-            st = jax.lax.scan(
-                lambda st, i: (one_batch(st, rest0 + i * kb_small, kb_small,
-                                         rest0 + i * kb_small < n), None),
-                st, jnp.arange(-(-kb // kb_small), dtype=jnp.int32))[0]
+        # full batches of each size, the rest in the smallest: a kernel costs XLA on CPU a
+        # fixed time, so small batches throughout cost as much as the slots that one size of
+        # large batches leaves empty
+        st, pos = (acc, prev, cur), jnp.zeros((), jnp.int32)
+        for level, size in enumerate(sizes):
+            last = level == len(sizes) - 1
+            n_here = -(-(n - pos) // size) if last else (n - pos) // size
+            slots = -(-(n_t if level == 0 else sizes[level - 1]) // size)
+
+            def body(st, j, pos=pos, size=size, n_here=n_here):
+                return one_batch(st, pos + j * size, size, j < n_here), None
+
+            st = jax.lax.scan(body, st, jnp.arange(slots, dtype=jnp.int32))[0]
+            pos = pos + n_here * size
         acc, prev, cur = st
         return (acc, prev, cur, go), None
 

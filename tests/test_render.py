@@ -220,14 +220,15 @@ def _image_grad_jvp(vol, tf, cam, target, v, **kw):
 
 
 @pytest.mark.parametrize("method, batch_pixels, chunk", [("post", None, 2), ("frustum", None, 2),
-                                                      ("frustum", 48, 3)])
+                                                      ("frustum", 48, 3), ("post", 48, 3)])
 def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk,
                                                               monkeypatch):
     # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
     # the nonzero TF entries equal the one-tile render without skipping. 20 x 18 px in 4-px
     # tiles (the last column padded); with 48 pixels per batch (3 tiles; a chunk size no other
-    # case traces, so it compiles afresh) full batches run beside the small ones
+    # case traces, so it compiles afresh) full batches run beside the small ones, and for post
+    # big batches (BIG_BATCHES x 3 tiles) before them
     if batch_pixels is not None:
         monkeypatch.setattr(sys.modules["jaxvr.render"], "BATCH_PIXELS", batch_pixels)
     vol = datasets.marschner_lobb(12, dtype=F64)
