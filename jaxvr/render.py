@@ -191,39 +191,53 @@ def _shade(rgb, alpha, grad, shading: Phong):
     return lit + spec[..., None]
 
 
-BRICK = 8  # voxels per brick edge for empty-space skipping
+# voxels per brick edge for empty-space skipping: FINE_BRICK where the volume has at most
+# MAX_FINE_BRICKS such bricks, else BRICK. Finer bricks skip more, but classifying them costs
+# more: with 4^3 bricks the CT head /2 (14336 of them) renders 1.08-1.17x faster at 512^2
+# (Table 1's three methods), Marschner-Lobb 128^3 (32768) 0.85x (docs/per-sample.md)
+BRICK = 8
+FINE_BRICK = 4
+MAX_FINE_BRICKS = 16384
 
 
-def _brick_ranges(volume: Volume):
-    """Per-brick value ranges `(F, nbz, nby, nbx)` (min, max) over blocks of `BRICK + 1` voxels
+def brick_edge(shape) -> int:
+    """The brick edge (voxels) that skipping uses for a volume of `shape` `(nz, ny, nx)`."""
+    fine = math.prod(max(1, -(-(int(n) - 1) // FINE_BRICK)) for n in shape)
+    return FINE_BRICK if fine <= MAX_FINE_BRICKS else BRICK
+
+
+def _brick_ranges(volume: Volume, brick: int | None = None):
+    """Per-brick value ranges `(F, nbz, nby, nbx)` (min, max) over blocks of `brick + 1` voxels
     (bricks overlap by one voxel, so every trilinear sample inside a brick's box lies in its
-    range), and the bricks' world boxes `(nbz, nby, nbx, 3)` (lower, upper)."""
+    range), and the bricks' world boxes `(nbz, nby, nbx, 3)` (lower, upper). `brick`: the
+    edge, default `brick_edge(volume.shape)`."""
     f = jax.lax.stop_gradient(volume.fields)
     nz, ny, nx = volume.shape
-    nb = [max(1, -(-(n - 1) // BRICK)) for n in (nz, ny, nx)]
+    edge = brick_edge(volume.shape) if brick is None else int(brick)
+    nb = [max(1, -(-(n - 1) // edge)) for n in (nz, ny, nx)]
 
     def blocks(x, reduce, combine):
-        # separable over the 3 axes: per axis, brick b's voxels [8 b, min(8 b + 8, n - 1)] are
-        # the block of 8 [8 b, 8 b + 7] (a reshape of that axis in place; a last partial block
-        # reduced apart) combined with the next block's first voxel (the last voxel past the
-        # end). No edge-padded copy of the volume: 1.1-1.3 ms for 128^3 against 3.8-4.5 ms with
-        # one, 11 against 70 ms for 256^3 (jitted alone, ad hoc; XLA's reduce_window over 9^3
-        # windows took 10 ms for 128^3).
+        # separable over the 3 axes: per axis, brick b's voxels [e b, min(e b + e, n - 1)]
+        # (e = edge) are the block [e b, e b + e - 1] (a reshape of that axis in place; a last
+        # partial block reduced apart) combined with the next block's first voxel (the last
+        # voxel past the end). No edge-padded copy of the volume: 1.1-1.3 ms for 128^3 against
+        # 3.8-4.5 ms with one, 11 against 70 ms for 256^3 (8^3 bricks, jitted alone, ad hoc;
+        # XLA's reduce_window over 9^3 windows took 10 ms for 128^3).
         for axis, b in zip((1, 2, 3), nb, strict=True):
             n = x.shape[axis]
             head = (slice(None),) * axis
-            full = n // BRICK
+            full = n // edge
             parts = []
             if full:
-                body = x[(*head, slice(0, full * BRICK))]
-                body = body.reshape(x.shape[:axis] + (full, BRICK) + x.shape[axis + 1:])
+                body = x[(*head, slice(0, full * edge))]
+                body = body.reshape(x.shape[:axis] + (full, edge) + x.shape[axis + 1:])
                 parts.append(reduce(body, axis=axis + 1))
-            if n % BRICK:
-                parts.append(reduce(x[(*head, slice(full * BRICK, None))], axis=axis,
+            if n % edge:
+                parts.append(reduce(x[(*head, slice(full * edge, None))], axis=axis,
                                     keepdims=True))
             own = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
             own = own[(*head, slice(0, b))]
-            nxt = x[(*head, slice(BRICK, None, BRICK))]
+            nxt = x[(*head, slice(edge, None, edge))]
             if nxt.shape[axis] < b:
                 nxt = jnp.concatenate([nxt, x[(*head, slice(n - 1, n))]], axis=axis)
             x = combine(own, nxt[(*head, slice(0, b))])
@@ -235,8 +249,8 @@ def _brick_ranges(volume: Volume):
     for n, b, o, sp in zip((nx, ny, nz), (nb[2], nb[1], nb[0]), volume.origin, volume.spacing,
                            strict=True):
         i = np.arange(b)
-        lows.append(o + sp * i * BRICK)
-        highs.append(o + sp * np.minimum(i * BRICK + BRICK, n - 1))
+        lows.append(o + sp * i * edge)
+        highs.append(o + sp * np.minimum(i * edge + edge, n - 1))
     gz, gy, gx = np.meshgrid(np.arange(nb[0]), np.arange(nb[1]), np.arange(nb[2]), indexing="ij")
     box_lo = np.stack([lows[0][gx], lows[1][gy], lows[2][gz]], -1)
     box_hi = np.stack([highs[0][gx], highs[1][gy], highs[2][gz]], -1)
@@ -805,7 +819,8 @@ def render(
     Skipping (each exact or bounded): the image is rendered in `tile` x `tile` pixel tiles
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
     their edge samples, so a tile size `t` samples `(1 + 1/t)^2` times the corner grid). With
-    `skip_empty` a chunk of slices is skipped in a tile when no non-empty brick of 8^3 voxels
+    `skip_empty` a chunk of slices is skipped in a tile when no non-empty brick of 4^3 voxels
+    (8^3 in a volume of more than 16384 such bricks, `brick_edge`)
     (mean TF extinction over its value range exactly 0, from the integral table) projects into
     the tile within the chunk's depth range: the image is unchanged. A TF that is nowhere exactly
     0 (a Gaussian mixture, a fitted TF) leaves no brick empty; `empty_tolerance=t > 0` counts a

@@ -618,13 +618,14 @@ def test_empty_tolerance_is_checked():
         render(vol, tf, cam, surfaceness=chi, empty_tolerance=1e-3)
 
 
+@pytest.mark.parametrize("BRICK", [8, 4])
 @pytest.mark.parametrize("shape", [(16, 16, 16), (9, 17, 33), (20, 7, 8), (2, 3, 2)])
-def test_brick_value_ranges_match_a_loop_over_the_bricks(shape):
-    # brick b covers voxels [8 b, min(8 b + 8, n - 1)] per axis (overlapping by one voxel)
-    from jaxvr.render import BRICK, _brick_ranges
+def test_brick_value_ranges_match_a_loop_over_the_bricks(shape, BRICK):  # noqa: N803
+    # brick b covers voxels [e b, min(e b + e, n - 1)] per axis (overlapping by one voxel)
+    from jaxvr.render import _brick_ranges
 
     f = np.random.default_rng(sum(shape)).normal(size=(2, *shape)).astype(np.float32)
-    lo, hi, box_lo, box_hi = _brick_ranges(jaxvr.Volume(f, spacing=(0.5, 1.0, 2.0)))
+    lo, hi, box_lo, box_hi = _brick_ranges(jaxvr.Volume(f, spacing=(0.5, 1.0, 2.0)), BRICK)
     nb = [max(1, -(-(n - 1) // BRICK)) for n in shape]
     assert lo.shape == hi.shape == (2, *nb)
     for idx in np.ndindex(*nb):
@@ -636,6 +637,14 @@ def test_brick_value_ranges_match_a_loop_over_the_bricks(shape):
     b = np.ravel_multi_index((nb[0] - 1, nb[1] - 1, nb[2] - 1), nb)  # the last brick's box
     np.testing.assert_allclose(box_hi[b], [(shape[2] - 1) * 0.5, shape[1] - 1.0,
                                            (shape[0] - 1) * 2.0])
+
+
+def test_bricks_are_fine_in_small_volumes_and_coarse_in_large_ones():
+    from jaxvr.render import brick_edge
+
+    assert brick_edge((27, 64, 64)) == 4  # the CT head /4: 7 x 16 x 16 bricks of 4^3
+    assert brick_edge((54, 128, 128)) == 4  # /2: 14 x 32 x 32 = 14336
+    assert brick_edge((128, 128, 128)) == 8  # 32^3 = 32768 bricks of 4^3 would be too many
 
 
 def test_default_tile_follows_the_image_size_and_bad_tiles_are_refused():
