@@ -141,7 +141,7 @@ def nonempty_samples(vol, tf, cam, n_slices):
 
 def active_pairs(vol, tf, cam, n_slices, *, tile, chunk):
     """The fraction of (tile, chunk) pairs the frustum renderer computes with empty-space
-    skipping (`_active_chunks`: bricks of 8^3 voxels, 2-pixel margins)."""
+    skipping (`_active_chunks`: bricks of `render.brick_edge` voxels, 2-pixel margins)."""
     r = sys.modules["jaxvr.render"]
     table = jaxvr.integral_table(tf)
     depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
@@ -166,6 +166,7 @@ def skipping(res, n_slices, repeats, lines):
     cam = jaxvr.look_at(c + np.array([0.0, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
                         width=vol.diagonal * 0.85)
     tile = sys.modules["jaxvr.render"].auto_tile((res, res))  # render's default, tile="auto"
+    edge = sys.modules["jaxvr.render"].brick_edge(vol.shape)
     lines += [f"### Skipping: {name}, frustum, {res}^2, {n_slices} slices", "",
               "| TF | plain (s) | + empty-space skipping (s) | speed-up | max diff "
               "| + early termination 1e-3 (s) | speed-up | max diff | non-empty samples "
@@ -194,7 +195,8 @@ def skipping(res, n_slices, repeats, lines):
     lines += ["", "Non-empty samples: the fraction of (pixel, slice) samples whose TF bin has "
               "extinction, the work a per-sample skipper would do. Active pairs: the fraction "
               f"of ({tile}-pixel tile, 8-slice chunk) pairs the renderer computes (a pair is "
-              "active when a brick of 8^3 voxels with TF mass meets it); a skipped pair costs "
+              f"active when a brick of {edge}^3 voxels with TF mass meets it); a skipped pair "
+              "costs "
               "nothing, a tile that resumes after skipped chunks samples 2 slices afresh. "
               "Skipping cannot beat 1 / active pairs over the same tiled renderer, whatever a "
               "chunk costs.", ""]
