@@ -257,14 +257,15 @@ def _brick_ranges(volume: Volume, brick: int | None = None):
     return lo, hi, box_lo.reshape(-1, 3), box_hi.reshape(-1, 3)
 
 
-def _nonempty_bricks(volume, table, dt, tolerance=0.0):
+def _nonempty_bricks(volume, table, dt, tolerance=0.0, brick=None):
     """Which bricks can hold TF mass: `(B,)` bool, with their world boxes `(B, 3)` (lower,
     upper). A brick is empty when the TF's mean extinction over its value range, widened by one
     bin on each side (for linear and nearest lookups), is exactly 0 (`box_mean`); with
     `tolerance = t > 0` when no bin of that range has an extinction above `t / L` (`L` the
     diagonal of the box of voxel centres, the longest a ray runs inside the volume), so that the
-    skipped samples of any ray add up to an optical depth of at most `t`."""
-    lo, hi, box_lo, box_hi = _brick_ranges(volume)
+    skipped samples of any ray add up to an optical depth of at most `t`. `brick`: the edge
+    (default `brick_edge`)."""
+    lo, hi, box_lo, box_hi = _brick_ranges(volume, brick)
     nf = volume.n_fields
     widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
                                                           strict=True)], dt)
@@ -820,7 +821,8 @@ def render(
     (`None`, or neither `skip_empty` nor `early_termination`: one tile; frustum tiles share
     their edge samples, so a tile size `t` samples `(1 + 1/t)^2` times the corner grid). With
     `skip_empty` a chunk of slices is skipped in a tile when no non-empty brick of 4^3 voxels
-    (8^3 in a volume of more than 16384 such bricks, `brick_edge`)
+    (8^3 in a volume of more than 16384 such bricks, `brick_edge`; always 8^3 with
+    `slicing="object"`)
     (mean TF extinction over its value range exactly 0, from the integral table) projects into
     the tile within the chunk's depth range: the image is unchanged. A TF that is nowhere exactly
     0 (a Gaussian mixture, a fitted TF) leaves no brick empty; `empty_tolerance=t > 0` counts a

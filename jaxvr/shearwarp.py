@@ -330,10 +330,13 @@ def _bilinear_zero(img, u, w):
 def nonempty_slices(volume: Volume, table, dtype, tolerance: float = 0.0):
     """Slice-coordinate ranges `(B, 2)` of the bricks whose TF mass is not zero (empty bricks
     get `(+inf, -inf)`) along each world axis: a dict axis -> ranges. The bricks are classified
-    once (`render._nonempty_bricks`, with its `tolerance`), for every axis."""
-    from .render import _nonempty_bricks
+    once (`render._nonempty_bricks`, with its `tolerance`), for every axis, in bricks of
+    `render.BRICK` (8^3) voxels: object-aligned slicing skips whole chunks of slices, not tiles,
+    and finer bricks only cost more to classify (Table 1's post m2 0.339 against 0.324 s with
+    4^3, docs/per-sample.md)."""
+    from .render import BRICK, _nonempty_bricks
 
-    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype, tolerance)
+    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype, tolerance, BRICK)
     out = {}
     for axis in range(3):
         o, s = volume.origin[axis], volume.spacing[axis]
