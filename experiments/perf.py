@@ -344,8 +344,11 @@ def variants(res, n_slices, repeats, lines):
     for m in ("post", "frustum"):
         cases = (  # (label, render keywords, render module constants patched while traced)
             (f"skipping, {auto}-px tiles (default)", {}, {}),
+            (f"skipping, {auto}-px tiles, batches of {r.BATCH_PIXELS} px only", {},
+             {"BIG_BATCHES": dict.fromkeys(jaxvr.METHODS, 1)}),
             (f"skipping, {auto}-px tiles, batches of {16 * r.BATCH_PIXELS} px", {},
-             {"BATCH_PIXELS": 16 * r.BATCH_PIXELS}),
+             {"BATCH_PIXELS": 16 * r.BATCH_PIXELS,
+              "BIG_BATCHES": dict.fromkeys(jaxvr.METHODS, 1)}),
             ("skipping, 128-px tiles", {"tile": 128}, {}),
             (f"one tile in bands of {r.BAND_PIXELS[m]} px (tile=None"
              + ("; one band at this size)" if res * res <= r.BAND_PIXELS[m] else ")"),
@@ -355,7 +358,7 @@ def variants(res, n_slices, repeats, lines):
         )
         base = t0 = None
         for label, kw, consts in cases:
-            # BATCH_PIXELS is read at trace time: `patched` clears the traces
+            # the constants are read at trace time: `patched` clears the traces
             with patched(r, **consts):
                 f = jax.jit(lambda vol, tf, m=m, kw=kw: jaxvr.render(vol, tf, cam, method=m,
                                                                      n_slices=n_slices, **kw))
@@ -367,8 +370,9 @@ def variants(res, n_slices, repeats, lines):
                          f"{float(np.max(np.abs(img - base))):.1e} |")
             print(lines[-1], flush=True)
     lines += ["", "`render` skips empty space in `auto_tile` tiles, the active tiles of a chunk "
-              "in batches of `render.BATCH_PIXELS` pixels, and renders an image with `tile=None` "
-              "in bands of `render.BAND_PIXELS`: both constants were chosen on a 2-core CPU.", ""]
+              "in batches of `render.BATCH_PIXELS` pixels (post first in batches "
+              "`render.BIG_BATCHES` times larger), and renders an image with `tile=None` in "
+              "bands of `render.BAND_PIXELS`: these constants were chosen on a 2-core CPU.", ""]
 
 
 ALL_SECTIONS = ("table1", "skipping", "specialisation", "gradients")

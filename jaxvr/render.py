@@ -209,8 +209,8 @@ def brick_edge(shape) -> int:
 def _brick_ranges(volume: Volume, brick: int | None = None):
     """Per-brick value ranges `(F, nbz, nby, nbx)` (min, max) over blocks of `brick + 1` voxels
     (bricks overlap by one voxel, so every trilinear sample inside a brick's box lies in its
-    range), and the bricks' world boxes `(nbz, nby, nbx, 3)` (lower, upper). `brick`: the
-    edge, default `brick_edge(volume.shape)`."""
+    range), and the bricks' world boxes `(B, 3)` (lower, upper; `B = nbz nby nbx`, z-major).
+    `brick`: the edge, default `brick_edge(volume.shape)`."""
     f = jax.lax.stop_gradient(volume.fields)
     nz, ny, nx = volume.shape
     edge = brick_edge(volume.shape) if brick is None else int(brick)
@@ -535,7 +535,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     Reverse mode: each chunk runs under `jax.checkpoint` (one state per chunk is kept) and so
     does each batch inside it (its steps' residuals are held for one batch at a time): 76 /
     89 MB of XLA temp for a 128^2, 96-slice gradient with 64 / 16 px tiles, against 308 / 499
-    MB without the chunk checkpoint, and no slower (ad hoc)."""
+    MB without the chunk checkpoint, and no slower (ad hoc, frustum, in batches of one size; a
+    post batch of `BIG_BATCHES["post"] kb` tiles holds that many times the residuals)."""
     org, drc, t_in, t_out, t_len, active = tiled
     n_t, ts = t_in.shape[0], t_in.shape[1]
     kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
@@ -547,8 +548,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)
 
     def batch_run(rays, acc_b, prev_b, cur_b, fresh_b, x):
-        """Chunk `x` on a batch of tiles (their rays, accumulators and sample buffers, each
-        `(kb, ...)`; `fresh_b`: whose buffers are current): the new accumulators and
+        """Chunk `x` on a batch of `size` tiles (their rays, accumulators and sample buffers,
+        each `(size, ...)`; `fresh_b`: whose buffers are current): the new accumulators and
         buffers."""
         z, z_next, z0, z1 = x
 
@@ -830,8 +831,10 @@ def render(
     diagonal of the box of voxel centres): the samples skipped on any ray then add up to an
     optical depth of at most `t`, so each pixel's alpha changes by at most `1 - e^-t` and each
     colour channel by at most `t c + (e^t - 1) C` (`c` the largest colour channel a sample can
-    take, `C` the pixel's value), about `2 t` for colours <= 1 (not with `surfaceness`, which
-    rescales the extinction). `early_termination=t > 0`
+    take: the TF's, times `ambient + diffuse` plus `specular` with `shading`; `C` the pixel's
+    value), about `2 t` for colours <= 1 (not with `surfaceness`, which rescales the
+    extinction). Like `early_termination` it is a static float, and it applies only with
+    `skip_empty`. `early_termination=t > 0`
     skips a tile's remaining chunks once every pixel's opacity is >= 1 - t: each pixel then
     changes by at most t. Each chunk runs on its active tiles only, a batch of tiles at a time
     (`_scheduled_tiles`), so small tiles skip finely at no extra cost per tile; `"auto"` (the

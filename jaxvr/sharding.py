@@ -24,10 +24,11 @@ or option of `render` works here unchanged. Two splits:
   Perspective tiles render with `skip_empty=False` (the off-centre projection is not what the
   skipping's brick projection models; skipping never changes the image, only the time).
   `early_termination > 0` decides per tile, so there the tiled image is within the same bound
-  `t` of the full render, not equal to it. Shear-warp renders (`slicing="object"`) are split
-  by views only; inside `shard_map` their cameras are traced, so shear-warp sizes its
-  intermediate image for the largest shear (measured: equal to one device within 2e-7 in
-  float32).
+  `t` of the full render, not equal to it; likewise `empty_tolerance > 0`, whose near-empty
+  bricks each tile skips by its own (tile, chunk) pairs (within its bound, not equal).
+  Shear-warp renders (`slicing="object"`) are split by views only; inside `shard_map` their
+  cameras are traced, so shear-warp sizes its intermediate image for the largest shear
+  (measured: equal to one device within 2e-7 in float32).
 
 `split="auto"` (the default) splits views when the view count is a multiple of the device
 count (or when `early_termination > 0` or `slicing="object"`, padding then: shear-warp

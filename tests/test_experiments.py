@@ -26,6 +26,6 @@ def test_gpu_script_runs_every_section_at_small_size(tmp_path):
     rows = [line.split("|")[1:-1] for line in text.splitlines()
             if line.startswith("| post |") or line.startswith("| frustum |")]
     variants = [r for r in rows if len(r) == 6]  # method, variant, time, compile, ratio, diff
-    assert len(variants) == 10
+    assert len(variants) == 12
     assert all(float(r[5]) <= 1e-6 for r in variants), variants
     assert re.search(r"^jax \d+\.\d+", (tmp_path / "env.txt").read_text(), re.M)

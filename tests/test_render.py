@@ -564,39 +564,50 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
     assert 0 < float(jnp.mean(active)) < 0.9
 
 
-@pytest.mark.parametrize(("method", "slicing"), [("post", "view"), ("frustum", "view"),
-                                               ("segment", "object")])
-def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, slicing):
-    # bone plus a haze that is nowhere 0: exact skipping finds no empty brick, a tolerance does
-    vol, _ = _ct_or_ml()
+@pytest.mark.parametrize(("method", "formula", "slicing", "projection"), [
+    ("post", "kraus", "view", "orthographic"), ("frustum", "kraus", "view", "orthographic"),
+    ("segment", "engel", "view", "perspective"), ("segment", "kraus", "object", "orthographic")])
+def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, formula, slicing,
+                                                            projection):
+    # bone plus a haze that is nowhere 0: exact skipping finds no empty brick; a tolerance just
+    # above the haze's whole-box optical depth skips it (within the bound, and by about the
+    # haze's depth along the longest rays), one just below it keeps it. A ball in air, 32^3
+    g = (np.arange(32) - 15.5) / 15.5
+    r = np.sqrt(g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2)
+    vol = jaxvr.Volume(np.clip(1.1 - 1.5 * r, 0.0, 1.0).astype(np.float32))  # > 0.5 in r < 0.4
     lo, hi = (np.asarray(b, np.float64) for b in vol.bounds)
     diag = float(np.linalg.norm(hi - lo))
-    haze = 2e-3 / diag  # a ray through the whole box gathers an optical depth of 2e-3
+    t = 4e-3
+    haze = 0.95 * t / diag  # a ray along the whole diagonal gathers 0.95 t
     s = (np.arange(64) + 0.5) / 64
     tau = np.where(s > 0.5, 3.0, haze)
-    col = np.tile([[0.9, 0.8, 0.7]], (64, 1))
+    col = np.where((s > 0.5)[:, None], [0.9, 0.8, 0.7], [0.3, 0.6, 0.9])
     tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
                                domain=[(0, 1)], parameterization="bounded")
     c = np.asarray(vol.center)
-    cam = look_at(c + np.array([0.3, -2.0, 0.5]) * vol.diagonal, c, image_size=(40, 40),
-                  width=vol.diagonal * 0.9)
+    view = dict(image_size=(40, 40), projection=projection)
+    if projection == "orthographic":
+        view["width"] = vol.diagonal * 0.9
+    cam = look_at(c + np.array([0.3, -2.0, 0.5]) * vol.diagonal, c, **view)
     kw = dict(method=method, n_slices=40, slicing=slicing, chunk=4)
+    if method != "post":
+        kw["formula"] = formula
     if slicing == "view":
-        kw["tile"] = 16
+        kw["tile"] = 8
     plain = np.asarray(render(vol, tf, cam, skip_empty=False, **kw))
     exact = np.asarray(render(vol, tf, cam, **kw))
-    t = 4e-3  # twice the haze's whole-box optical depth: every hazy brick counts as empty
     fast = np.asarray(render(vol, tf, cam, empty_tolerance=t, **kw))
     assert float(plain[..., 3].max()) > 0.5
     np.testing.assert_allclose(exact, plain, atol=1e-6)
     diff = np.abs(fast - plain)
-    assert float(diff.max()) > 1e-5  # the haze was skipped somewhere
-    # half its whole-box optical depth: the haze is kept, the image unchanged
-    kept = np.asarray(render(vol, tf, cam, empty_tolerance=1e-3, **kw))
-    np.testing.assert_allclose(kept, plain, atol=1e-6)
     assert float(diff[..., 3].max()) <= -np.expm1(-t) + 1e-6
-    bound = t * 0.9 + np.expm1(t) * plain[..., :3] + 1e-6
-    assert np.all(diff[..., :3] <= bound)
+    assert np.all(diff[..., :3] <= t * 0.9 + np.expm1(t) * plain[..., :3] + 1e-6)
+    # the haze was skipped along a good part of some rays, not just somewhere (measured: 0.32 t
+    # orthographic, 0.20 t perspective, 0.22 t object-aligned)
+    assert float(diff[..., 3].max()) > 0.1 * t
+    # a tolerance below the haze's whole-box depth keeps it: the image unchanged
+    kept = np.asarray(render(vol, tf, cam, empty_tolerance=0.9 * haze * diag, **kw))
+    np.testing.assert_allclose(kept, plain, atol=1e-6)
     from jaxvr.integrals import integral_table
     from jaxvr.render import _nonempty_bricks
 

@@ -6,7 +6,9 @@ available peer x TF resolution x slice count, each one unit: its image, RMSE / m
 against the reference, and its time (median of `repeats` calls after the first, each waited
 for with `block_until_ready`; compile time = first call minus that, reported apart).
 Methods use the scene's TF box-averaged to `tf_resolutions` bins per axis, with view-aligned
-and/or object-aligned (shear-warp, `slicings`, `oversample`) slices.
+and/or object-aligned (shear-warp, `slicings`, `oversample`) slices, and each combination of
+`empty_tolerances` x `early_terminations` (render's bounded skips; one family per nonzero
+combination, labelled `empty<=t` / `stop@t`).
 
 Outputs per scene: a Pareto plot (run time vs RMSE, log-log), the table of the time to reach
 RMSE <= E for each method and peer with ratios to the plain JAX marcher and to the fastest, and
