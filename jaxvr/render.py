@@ -261,20 +261,18 @@ def _nonempty_bricks(volume, table, dt, tolerance=0.0, brick=None):
     """Which bricks can hold TF mass: `(B,)` bool, with their world boxes `(B, 3)` (lower,
     upper). A brick is empty when the TF's mean extinction over its value range, widened by one
     bin on each side (for linear and nearest lookups), is exactly 0 (`box_mean`); with
-    `tolerance = t > 0` when no bin of that range has an extinction above `t / L` (`L` the
-    diagonal of the box of voxel centres, the longest a ray runs inside the volume), so that the
-    skipped samples of any ray add up to an optical depth of at most `t`. `brick`: the edge
-    (default `brick_edge`)."""
+    `tolerance = t > 0` when no bin of that range has an extinction above `t / L` (`L =
+    volume.diagonal`, of the box of voxel centres: the longest a ray runs inside the volume),
+    so that the skipped samples of any ray add up to an optical depth of at most `t`.
+    `brick`: the edge (default `brick_edge`)."""
     lo, hi, box_lo, box_hi = _brick_ranges(volume, brick)
     nf = volume.n_fields
     widen = jnp.asarray([(d[1] - d[0]) / r for d, r in zip(table.domain, table.shape,
                                                           strict=True)], dt)
     vlo = lo.reshape(nf, -1).T - widen[None]
     vhi = hi.reshape(nf, -1).T + widen[None]
-    if tolerance > 0:
-        b_lo, b_hi = (np.asarray(b, np.float64) for b in volume.bounds)
-        tau_min = float(tolerance) / max(float(np.linalg.norm(b_hi - b_lo)), 1e-30)
-        table = _significant_bins(table, tau_min)
+    if tolerance > 0:  # the diagonal is > 0: every grid dimension >= 2, spacings > 0
+        table = _significant_bins(table, float(tolerance) / volume.diagonal)
     return box_mean(table, vlo, vhi)[:, 0] > 0, box_lo, box_hi
 
 

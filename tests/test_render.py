@@ -575,8 +575,7 @@ def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, formula, sl
     g = (np.arange(32) - 15.5) / 15.5
     r = np.sqrt(g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2)
     vol = jaxvr.Volume(np.clip(1.1 - 1.5 * r, 0.0, 1.0).astype(np.float32))  # > 0.5 in r < 0.4
-    lo, hi = (np.asarray(b, np.float64) for b in vol.bounds)
-    diag = float(np.linalg.norm(hi - lo))
+    diag = vol.diagonal  # of the box of voxel centres
     t = 4e-3
     haze = 0.95 * t / diag  # a ray along the whole diagonal gathers 0.95 t
     s = (np.arange(64) + 0.5) / 64
