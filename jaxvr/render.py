@@ -54,6 +54,12 @@ from .volume import Volume
 
 METHODS = ("post", "segment", "frustum")
 SLICINGS = ("view", "object")
+# `render`'s default slices per chunk, by slicing: view-aligned skipping in 8-slice chunks took
+# 0.88-0.96x the time of 16-slice ones at 512^2 (post, segment, frustum on Table 1's scene and
+# the CT head /4, 16-px tiles; one tile without skipping 1.02x, within noise), object-aligned
+# renders 1.02-1.03x (Table 1's scene, m = 2; Marschner-Lobb 128^3, m = 1, equal); medians of
+# alternated runs, ad hoc, docs/perf.md
+DEFAULT_CHUNK = {"view": 8, "object": 16}
 _TRACES: collections.Counter = collections.Counter()  # trace counts, for the retracing guard
 
 
@@ -480,11 +486,14 @@ def _render_single(
 
 
 def auto_tile(image_size) -> int:
-    """`render`'s default tile edge (`tile="auto"`) for an `(H, W)` image: `max(H, W) / 16`
+    """`render`'s default tile edge (`tile="auto"`) for an `(H, W)` image: `max(H, W) / 32`
     pixels, at least 16. A brick's footprint grows with the image, and so does the tile that
-    skips best: 16 px at 256^2 (bone 3.3x, 32 px 2.7x), 32 px at 512^2 (the frustum of Table 1's
-    scene 2.12 s against 2.50 s with 16 px and 2.36 s with 64; post equal at 16 and 32)."""
-    return max(16, round(max(int(n) for n in image_size) / 16))
+    skips best (8-slice chunks, 300 slices, Table 1's scene, docs/perf.md; medians of alternated
+    runs, ad hoc): 16 px at 256^2 (bone 3.3x, 32 px 2.7x) and at 512^2 (against 32 px: post
+    1.14x, segment 1.08x, frustum 1.14x faster; the CT head /4 of the matched-error run with
+    empty_tolerance 1e-3, post, 1.14x), 32 px at 1024^2 (post 1.83 s against 2.00 s with 16 px
+    and 2.31 s with 64; frustum 6.98 / 7.23 / 7.60 s)."""
+    return max(16, round(max(int(n) for n in image_size) / 32))
 
 
 def resolve_tile(tile, image_size) -> int | None:
@@ -789,7 +798,7 @@ def render(
     surfaceness: Surfaceness | None = None,
     shading: Phong | None = None,
     background=None,
-    chunk: int = 16,
+    chunk: int | None = None,
     tile: int | str | None = "auto",
     skip_empty: bool = True,
     empty_tolerance: float = 0.0,
@@ -807,7 +816,9 @@ def render(
     `"nearest"` (the paper's GPU lookups, `min_texel` as in `box_mean`). `surfaceness` (paper
     Eq. 10) and `shading` need the frustum's gradients (`method="frustum"`). `background`:
     an RGB colour composited behind (alpha becomes 1); default transparent black. `chunk`: slices
-    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries). Rendered as one
+    per `jax.checkpoint` chunk (memory of reverse mode ~ slices / chunk carries), also the depth
+    granularity of skipping; default 8 with view-aligned slices (`DEFAULT_CHUNK`), 16 with
+    object-aligned ones. Rendered as one
     tile, an image of more than `BAND_PIXELS[method]` pixels (65536; post 262144) runs in bands
     of whole rows (about that many pixels each) one after another, so that the residuals a
     gradient recomputes per chunk scale with the band; the carries kept per chunk still scale
@@ -836,8 +847,8 @@ def render(
     skips a tile's remaining chunks once every pixel's opacity is >= 1 - t: each pixel then
     changes by at most t. Each chunk runs on its active tiles only, a batch of tiles at a time
     (`_scheduled_tiles`), so small tiles skip finely at no extra cost per tile; `"auto"` (the
-    default) is `auto_tile(camera.image_size)`, 16 px at 256^2 (3.3x on the CT head's bone,
-    docs/perf.md), 32 px at 512^2.
+    default) is `auto_tile(camera.image_size)`, 16 px up to 512^2 (3.3x on the CT head's bone at
+    256^2, docs/perf.md), 32 px at 1024^2.
     Batched cameras render one after another when skipping is on (a cond under vmap runs both
     branches), in parallel otherwise; under a `jax.vmap` of your own (over TFs, say) the conds
     run both branches too, so there `skip_empty=False` is faster (64^2 frustum, 2 TFs: 16 ms
@@ -881,10 +892,12 @@ def render(
     if surfaceness is not None and surfaceness.ndim != volume.n_fields:
         raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
                          f"{volume.n_fields}")
-    if int(chunk) < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
     if slicing not in SLICINGS:
         raise ValueError(f"slicing must be one of {SLICINGS}, got {slicing!r}")
+    if chunk is None:
+        chunk = DEFAULT_CHUNK[slicing]
+    if int(chunk) < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
     layouts = None
     if slicing == "object":
         if camera.projection != "orthographic":

@@ -660,8 +660,8 @@ def test_bricks_are_fine_in_small_volumes_and_coarse_in_large_ones():
 def test_default_tile_follows_the_image_size_and_bad_tiles_are_refused():
     from jaxvr.render import auto_tile
 
-    assert [auto_tile((n, n)) for n in (64, 256, 512, 1024)] == [16, 16, 32, 64]
-    assert auto_tile((300, 700)) == 44
+    assert [auto_tile((n, n)) for n in (64, 256, 512, 1024, 2048)] == [16, 16, 16, 32, 64]
+    assert auto_tile((300, 700)) == 22
     vol = datasets.marschner_lobb(12)
     cam = look_at((2.0, -1.5, 1.0), (0, 0, 0), image_size=(8, 8))
     for bad in ("big", 0):
