@@ -490,9 +490,9 @@ def auto_tile(image_size) -> int:
     pixels, at least 16. A brick's footprint grows with the image, and so does the tile that
     skips best (8-slice chunks, 300 slices, Table 1's scene, docs/perf.md; medians of alternated
     runs, ad hoc): 16 px at 256^2 (bone 3.3x, 32 px 2.7x) and at 512^2 (against 32 px: post
-    1.14x, segment 1.08x, frustum 1.14x faster; the CT head /4 of the matched-error run with
-    empty_tolerance 1e-3, post, 1.14x), 32 px at 1024^2 (post 1.83 s against 2.00 s with 16 px
-    and 2.31 s with 64; frustum 6.98 / 7.23 / 7.60 s)."""
+    1.01-1.10x -- the bone TF, Table 1's 2-D TF, the CT head /4 of the matched-error run with
+    empty_tolerance 1e-3 --, segment 1.03x, frustum 1.10x faster), 32 px at 1024^2 (post
+    1.83 s against 2.00 s with 16 px and 2.31 s with 64; frustum 6.98 / 7.23 / 7.60 s)."""
     return max(16, round(max(int(n) for n in image_size) / 32))
 
 
