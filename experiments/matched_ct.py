@@ -3,8 +3,9 @@
 reference. The plain JAX marcher (`experiments/plain_marcher.py`) needs 256 slices for it
 (RMSE 0.00245; 0.00303 at 224), jaxvr's post with nearest lookups 224 (0.00286), both figures
 from `jaxvr run configs/perf_targets_512_skip.yaml`. Each round renders every variant once, in
-turn, so that the machine's load falls on all of them alike; medians (and minima) over the
-rounds after a first, compiling render, and each variant's speed-up over the plain marcher.
+turn, so that the machine's load falls on all of them alike (`perf.alternated`); medians (and
+minima) over the rounds after a first, compiling render, and each variant's speed-up over the
+plain marcher.
 
 Variants: post with exact skipping (render's defaults), with `empty_tolerance=1e-3`, and with
 `empty_tolerance=1e-3` in the skipping granularity of before 37f28e9 (32-px tiles, 16-slice
@@ -15,20 +16,21 @@ Run: python experiments/matched_ct.py [--rounds 9] [--reference PATH]
 """
 
 import argparse
-import sys
-import time
 
 import jax
 import numpy as np
 
 import jaxvr
 from jaxvr.runner.config import SceneConfig
+from jaxvr.runner.kinds._common import errors
 from jaxvr.runner.scenes import make_scene
 
 try:
     from experiments import plain_marcher
+    from experiments.perf import alternated
 except ImportError:  # run as a script from experiments/
     import plain_marcher
+    from perf import alternated
 
 
 def variants(scene):
@@ -60,18 +62,8 @@ def main(argv=None):
     scene = make_scene(SceneConfig(name="ct_head", downsample=4, image_size=512,
                                    tf_resolution=64))
     fs = variants(scene)
-    rmse = {}
-    for name, f in fs.items():  # compile
-        img = np.asarray(jax.block_until_ready(f()), np.float64)
-        if ref is not None:
-            rmse[name] = float(np.sqrt(np.mean((img - ref) ** 2)))
-    times = {name: [] for name in fs}
-    for r in range(args.rounds):
-        for name, f in fs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(f())
-            times[name].append(time.perf_counter() - t0)
-        print(f"round {r + 1}/{args.rounds}", file=sys.stderr, flush=True)
+    rmse = {} if ref is None else {name: errors(f(), ref)["rmse"] for name, f in fs.items()}
+    times = alternated(fs, args.rounds, compiled=ref is not None)
     base = next(iter(times))
     med0, min0 = np.median(times[base]), np.min(times[base])
     print(f"CT head /4, 512², {args.rounds} alternated rounds, {jax.devices()[0].platform}\n")

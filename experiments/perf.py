@@ -52,6 +52,24 @@ def best_time(f, repeats):
     return min(runs), first - min(runs)
 
 
+def alternated(fns, rounds, *, compiled=False):
+    """Times of `fns` (name -> a function of no arguments) in `rounds` alternated rounds, each
+    calling every function once, in turn, so that the machine's load falls on all alike (after
+    one first, compiling call each unless `compiled`): name -> the `rounds` times (s). Prints
+    each finished round to stderr."""
+    if not compiled:
+        for f in fns.values():
+            jax.block_until_ready(f())
+    times = {k: [] for k in fns}
+    for r in range(rounds):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f())
+            times[k].append(time.perf_counter() - t0)
+        print(f"round {r + 1}/{rounds}", file=sys.stderr, flush=True)
+    return times
+
+
 @contextlib.contextmanager
 def patched(module, **attrs):
     """`module`'s attributes set to `attrs` while the block runs, jax's caches cleared on entry
@@ -396,12 +414,8 @@ def granularity(res, n_slices, rounds, lines):
                                                                    n_slices=n_slices, **kw))
           for m in jaxvr.METHODS for v, kw in (("old", old), ("default", {}))}
     imgs = {k: np.asarray(f(vol, tf)) for k, f in fs.items()}  # compile
-    times = {k: [] for k in fs}
-    for _ in range(rounds):
-        for k, f in fs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(vol, tf))
-            times[k].append(time.perf_counter() - t0)
+    times = alternated({k: lambda f=f: f(vol, tf) for k, f in fs.items()}, rounds,
+                       compiled=True)
     for m in jaxvr.METHODS:
         a, b = np.median(times[(m, "old")]), np.median(times[(m, "default")])
         diff = float(np.max(np.abs(imgs[(m, "old")] - imgs[(m, "default")])))
