@@ -517,6 +517,15 @@ def resolve_tile(tile, image_size) -> int | None:
 # frustum gained 0-4% and lost up to 6% with them (docs/per-sample.md), and keep one size.
 BATCH_PIXELS = 16384
 BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
+# the rest runs in batches of kb / 8 tiles only where those hold at least this many tiles, i.e.
+# in images of 64 tiles or more (128^2 px in 16-px tiles); below, in full batches: each batch
+# size is one more copy of the march to compile, and the small images that have few tiles are
+# the ones whose time is compiling. At 64^2 (16 tiles, 48 slices, default scene, ad hoc)
+# dropping the third size took compiling post's forward from 5.3-6.3 to 3.8-4.0 s, its
+# gradient from 11-13 to 6.5-8 s, the frustum's from 8.8-9.7 to 4.8-6.3 s and 19-23 to 12-14 s;
+# alternated, post's forward ran 1.17x slower (20.2 against 23.6 ms; 1.12x at 96^2), its
+# gradient 0.83x, the frustum's 1.08x and 0.98x.
+SMALL_BATCH_MIN_TILES = 8
 
 
 def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_fields, dt):
@@ -528,9 +537,10 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     In chunk `c` the tiles with `active[:, c]` (and, with `early_termination = t`, not yet of
     opacity >= 1 - t everywhere) are moved to the front of a tile order and run in full
     batches of `BIG_BATCHES[method] kb` tiles, then full ones of `kb = BATCH_PIXELS / ts^2` tiles
-    (`vmap`), then the rest in batches of `kb / 8` (XLA on CPU runs each kernel at a fixed
-    cost, so that small batches throughout cost as much as one size of large ones leaves
-    empty), each batch under a `cond` that passes the state
+    (`vmap`), then the rest in batches of `kb / 8` where those hold `SMALL_BATCH_MIN_TILES`
+    or more, else in full ones (XLA on CPU runs each kernel at a fixed cost, so that small
+    batches throughout cost as much as one size of large ones leaves empty), each batch under
+    a `cond` that passes the state
     through when it holds no active tile, and writes its tiles back in place (the batches of a
     chunk hold disjoint tiles). A tile's sample buffers go stale in the chunks it skips and are
     sampled afresh (2 slices; post 1) in the next chunk it runs. So a skipped
@@ -549,7 +559,10 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     kb = max(1, min(n_t, BATCH_PIXELS // (ts * ts)))
     # batch sizes in tiles, largest first: full batches of each but the last, which takes the
     # rest
-    sizes = sorted({min(n_t, BIG_BATCHES[method] * kb), kb, max(1, kb // 8)}, reverse=True)
+    sizes = {min(n_t, BIG_BATCHES[method] * kb), kb}
+    if kb // 8 >= SMALL_BATCH_MIN_TILES:
+        sizes.add(kb // 8)
+    sizes = sorted(sizes, reverse=True)
     post = method == "post"
     corner = org.shape[1]
     buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)

@@ -114,9 +114,12 @@ def ml_scene():
     return vol, tf, cam, ref1
 
 
+# engel and exact share segment's sampling with kraus (their formulas are checked against
+# quadrature in test_preintegrate): under -m slow
 @pytest.mark.parametrize(("method", "formula"),
-                         [("post", "kraus"), ("segment", "kraus"), ("segment", "engel"),
-                          ("segment", "exact")])
+                         [("post", "kraus"), ("segment", "kraus"),
+                          pytest.param("segment", "engel", marks=pytest.mark.slow),
+                          pytest.param("segment", "exact", marks=pytest.mark.slow)])
 def test_ray_methods_converge_to_point_sampled_reference(ml_scene, method, formula):
     vol, tf, cam, ref = ml_scene
     ns = [12, 24, 48, 96]
@@ -179,8 +182,11 @@ def test_frustum_covers_thin_curves():
 # Gradients, batching, retracing
 
 
-@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
-@pytest.mark.parametrize("ndim", [1, 2])
+# every method with a 2-D TF; 1-D tables by default with post only (the 1-D box means of
+# segment and frustum are checked in test_gradients), the rest under -m slow
+@pytest.mark.parametrize(("ndim", "method"), [
+    pytest.param(n, m, marks=pytest.mark.slow) if n == 1 and m != "post" else (n, m)
+    for n in (1, 2) for m in ("post", "segment", "frustum")])
 def test_loss_gradient_matches_finite_differences(method, ndim):
     vol = datasets.default_scene(n=10)
     vol = jaxvr.Volume(vol.fields[:ndim].astype(F64), spacing=vol.spacing, origin=vol.origin)
@@ -219,18 +225,22 @@ def _image_grad_jvp(vol, tf, cam, target, v, **kw):
     return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
 
 
-@pytest.mark.parametrize("method, batch_pixels, chunk", [("post", None, 2), ("frustum", None, 2),
-                                                      ("frustum", 48, 3), ("post", 48, 3)])
+# the 48-pixel cases run every batch kind (big, full, small); one batch only under -m slow
+@pytest.mark.parametrize("method, batch_pixels, chunk", [
+    pytest.param("post", None, 2, marks=pytest.mark.slow),
+    pytest.param("frustum", None, 2, marks=pytest.mark.slow),
+    ("frustum", 48, 3), ("post", 48, 3)])
 def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk,
                                                               monkeypatch):
     # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
     # the nonzero TF entries equal the one-tile render without skipping. 20 x 18 px in 4-px
     # tiles (the last column padded); with 48 pixels per batch (3 tiles; a chunk size no other
-    # case traces, so it compiles afresh) full batches run beside the small ones, and for post
-    # big batches (BIG_BATCHES x 3 tiles) before them
+    # case traces, so it compiles afresh) and batches of one tile allowed, full batches run
+    # beside the small ones, and for post big batches (BIG_BATCHES x 3 tiles) before them
     if batch_pixels is not None:
         monkeypatch.setattr(sys.modules["jaxvr.render"], "BATCH_PIXELS", batch_pixels)
+        monkeypatch.setattr(sys.modules["jaxvr.render"], "SMALL_BATCH_MIN_TILES", 1)
     vol = datasets.marschner_lobb(12, dtype=F64)
     rng = np.random.default_rng(5)
     tau = np.where(np.arange(16) >= 7, rng.uniform(0.5, 4, 16), 0.0)
@@ -254,7 +264,10 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
     assert_close(j1, j0, rtol=1e-10)
 
 
-@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+# post (its own band size) and frustum (bands sharing a row of corners); segment's bands are
+# post's, under -m slow
+@pytest.mark.parametrize("method", ["post", pytest.param("segment", marks=pytest.mark.slow),
+                                    "frustum"])
 def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch):
     # without skipping, an image of more than BAND_PIXELS runs in bands of whole rows one after
     # another (frustum bands share their edge row of corners): 20 x 18 px in 3 bands of 7 rows
@@ -565,7 +578,8 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
 
 
 @pytest.mark.parametrize(("method", "formula", "slicing", "projection"), [
-    ("post", "kraus", "view", "orthographic"), ("frustum", "kraus", "view", "orthographic"),
+    ("post", "kraus", "view", "orthographic"),
+    pytest.param("frustum", "kraus", "view", "orthographic", marks=pytest.mark.slow),
     ("segment", "engel", "view", "perspective"), ("segment", "kraus", "object", "orthographic")])
 def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, formula, slicing,
                                                             projection):
@@ -734,8 +748,11 @@ def test_constant_colour_is_detected_on_concrete_tables_only():
     assert seen == [False]
 
 
-@pytest.mark.parametrize("slicing", ["view", "object"])
-@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+# each method once, and each slicing; the other three pairs under -m slow
+@pytest.mark.parametrize(("method", "slicing"), [
+    (m, s) if (m, s) in {("post", "view"), ("segment", "object"), ("frustum", "view")}
+    else pytest.param(m, s, marks=pytest.mark.slow)
+    for m in ("post", "segment", "frustum") for s in ("view", "object")])
 def test_constant_colour_path_leaves_the_image_unchanged(method, slicing):
     from jaxvr.integrals import IntegralTable, integral_table
 

@@ -84,7 +84,8 @@ def test_error_falls_with_slices_and_oversampling(ml):
     """More slices along the principal axis (supersampled between voxel slices) converge to the
     point-sampled reference down to an image-space floor (the warp of the intermediate image)
     that falls with `oversample`. Measured (20^3, 32^2): m = 4, 8/16/32 slices: 0.0112, 0.0035,
-    0.0018; at 64 slices m = 1/2/4: 0.0176, 0.0056, 0.0014 (view slicing 0.00085)."""
+    0.0018; at 64 slices m = 1/2/4: 0.0176, 0.0056, 0.0014 (view slicing 0.00085). Asserted
+    at the ends of each sweep: 5x from 8 to 32 slices, 10x from m = 1 to 4."""
     tf = ramp_tf(ml)
     cam = camera(ml, (1, 0.45, 0.3), size=32)
     ref = render_reference(ml, tf, cam, subpixels=1)
@@ -93,10 +94,10 @@ def test_error_falls_with_slices_and_oversampling(ml):
         return rmse(render(ml, tf, cam, method="segment", slicing="object", oversample=m,
                            n_slices=n), ref)
 
-    e = [err(4, n) for n in (8, 16, 32)]
-    assert e[0] > 2 * e[1] > 2 * 1.5 * e[2], e
-    f = [err(m, 64) for m in (1, 2, 4)]
-    assert f[0] > 2 * f[1] > 2 * 2 * f[2], f
+    e = [err(4, n) for n in (8, 32)]
+    assert e[0] > 5 * e[1], e
+    f = [err(m, 64) for m in (1, 4)]
+    assert f[0] > 10 * f[1], f
 
 
 def test_traced_camera_uses_the_runtime_axis_and_matches_the_concrete_call(ml):
@@ -119,7 +120,9 @@ def test_batched_cameras_equal_a_loop(ml):
         assert_close(batch[i], render(ml, tf, c, method="segment", slicing="object"), atol=1e-12)
 
 
-@pytest.mark.parametrize("method", METHODS)
+# segment's object-aligned samples are post's, paired (under -m slow)
+@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.slow) if m == "segment"
+                                    else m for m in METHODS])
 def test_gradients_match_finite_differences(method):
     """d loss / d (raw TF extinction) and d loss / d (volume values) vs central differences
     (float64), on an oblique view through all three methods. The Marschner-Lobb grid is mirror

@@ -135,9 +135,12 @@ def _sweep(dtype, shape, n_tables, n_points, seed):
     return {name: (int(c[0]), int(c[1])) for (name, _), c in zip(CONFIGS, counts, strict=True)}
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64], ids=["f32", "f64"])
-@pytest.mark.parametrize("shape, n_tables, n_points", [((16,), 64, 256), ((6, 5), 32, 128)],
-                         ids=["1d", "2d"])
+# float32, where non-finite values arise, in 1-D and 2-D; float64 in 1-D (2-D under -m slow)
+@pytest.mark.parametrize("dtype, shape, n_tables, n_points", [
+    pytest.param(jnp.float32, (16,), 64, 256, id="1d-f32"),
+    pytest.param(jnp.float32, (6, 5), 32, 128, id="2d-f32"),
+    pytest.param(jnp.float64, (16,), 64, 256, id="1d-f64"),
+    pytest.param(jnp.float64, (6, 5), 32, 128, id="2d-f64", marks=pytest.mark.slow)])
 def test_sweep_values_and_gradients_finite(dtype, shape, n_tables, n_points):
     counts = _sweep(dtype, shape, n_tables, n_points, seed=len(shape))
     bad = {k: v for k, v in counts.items() if v != (0, 0)}
