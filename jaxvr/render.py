@@ -517,14 +517,10 @@ def resolve_tile(tile, image_size) -> int | None:
 # frustum gained 0-4% and lost up to 6% with them (docs/per-sample.md), and keep one size.
 BATCH_PIXELS = 16384
 BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
-# the rest runs in batches of kb / 8 tiles only where those hold at least this many tiles, i.e.
-# in images of 64 tiles or more (128^2 px in 16-px tiles); below, in full batches: each batch
-# size is one more copy of the march to compile, and the small images that have few tiles are
-# the ones whose time is compiling. At 64^2 (16 tiles, 48 slices, default scene, ad hoc)
-# dropping the third size took compiling post's forward from 5.3-6.3 to 3.8-4.0 s, its
-# gradient from 11-13 to 6.5-8 s, the frustum's from 8.8-9.7 to 4.8-6.3 s and 19-23 to 12-14 s;
-# alternated, post's forward ran 1.17x slower (20.2 against 23.6 ms; 1.12x at 96^2), its
-# gradient 0.83x, the frustum's 1.08x and 0.98x.
+# the rest runs in batches of kb / 8 tiles only where those hold at least this many tiles (images
+# of 64 tiles or more: 128^2 px in 16-px tiles), else in full batches: each batch size is one
+# more copy of the march to compile, and a small image's time is its compile (at 64^2 about
+# 35-45% less compiling, docs/per-sample.md)
 SMALL_BATCH_MIN_TILES = 8
 
 

@@ -12,8 +12,9 @@ below), `vmap`ped over a batch of tables: random, `tau = 1e6`, one non-zero bin,
 `test_end_to_end_grads` runs the composite once per parameterisation family. The split is
 what keeps this file near a minute: XLA's CPU compile time grows with the program, and a
 second-order reverse-over-reverse program of a 3-D box mean (64 table reads) takes over a minute
-to compile, so the full 3-D order-2 check is marked `slow` and the default run checks 3-D to
-order 2 in forward mode and order 1 in reverse mode.
+to compile, so the full order-2 checks of kraus and engel (1-D, 2-D, 3-D) are marked `slow`
+and the default run checks them to order 2 in forward mode and order 1 in reverse mode (3-D:
+order 1 in reverse mode; exact to order 2 in both modes in 1-D).
 
 Where the checks are taken. In the table and in `d` every formula is smooth wherever the box
 mean of `tau` is positive. In `s` they are only piecewise smooth: linear box means and the exact
@@ -275,12 +276,18 @@ FORMULA_GROUPS = {"kraus+engel": ("kraus", "engel"), "exact": ("exact",)}
 
 @pytest.mark.parametrize("group", sorted(FORMULA_GROUPS))
 def test_formula_grads_1d(group):
-    """1-D, full check (order 2, both modes), linear lookups; kraus and engel also with
-    surfaceness (which only scales `d`, the same for exact)."""
+    """1-D, linear lookups; kraus and engel also with surfaceness (which only scales `d`, the
+    same for exact): exact to order 2 in both modes, kraus+engel to order 2 in forward mode and
+    order 1 in reverse mode (their reverse-over-reverse check, in `test_formula_grads_full`
+    under -m slow, took 8 of the 15 s this check took whole, run alone)."""
     domain, *args = _table_batch((8,))
     f = _formula_fn(domain, FORMULA_GROUPS[group], surfaceness=group != "exact")
     assert_finite(f(*args), what=group)
-    _check(f, tuple(args))
+    if group == "exact":
+        _check(f, tuple(args))
+    else:
+        _check(f, tuple(args), modes=("fwd",))
+        _check(f, tuple(args), order=1, modes=("rev",))
 
 
 @pytest.mark.parametrize("group", sorted(FORMULA_GROUPS))
@@ -308,11 +315,16 @@ def test_formula_grads_3d(group):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("shape", [(6, 5), (3, 4, 3)], ids=["2d", "3d"])
+@pytest.mark.parametrize("shape", [(8,), (6, 5), (3, 4, 3)], ids=["1d", "2d", "3d"])
 @pytest.mark.parametrize("group", sorted(FORMULA_GROUPS))
 def test_formula_grads_full(group, shape):
+    """Order 2 in both modes; in 1-D with surfaceness (as `test_formula_grads_1d`), in 2-D and
+    3-D with nearest lookups."""
     domain, *args = _table_batch(shape)
-    _check(_formula_fn(domain, FORMULA_GROUPS[group], nearest=True), tuple(args))
+    one_d = len(shape) == 1
+    f = _formula_fn(domain, FORMULA_GROUPS[group], nearest=not one_d,
+                    surfaceness=one_d and group != "exact")
+    _check(f, tuple(args))
 
 
 def test_formula_grads_tau_1e6():
