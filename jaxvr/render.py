@@ -517,11 +517,11 @@ def resolve_tile(tile, image_size) -> int | None:
 # frustum gained 0-4% and lost up to 6% with them (docs/per-sample.md), and keep one size.
 BATCH_PIXELS = 16384
 BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
-# the rest runs in batches of kb / 8 tiles only where those hold at least this many tiles (images
-# of 64 tiles or more: 128^2 px in 16-px tiles), else in full batches: each batch size is one
-# more copy of the march to compile, and a small image's time is its compile (at 64^2 about
-# 35-45% less compiling, docs/per-sample.md)
-SMALL_BATCH_MIN_TILES = 8
+# the rest runs in eighths of a batch only in images of at least this many tiles (128^2 px in
+# 16-px tiles), else in full batches: each batch size is one more copy of the march to compile,
+# and a small image's time is its compile (at 64^2 about 35-45% less compiling,
+# docs/per-sample.md)
+EIGHTHS_MIN_TILES = 64
 
 
 def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_fields, dt):
@@ -533,8 +533,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     In chunk `c` the tiles with `active[:, c]` (and, with `early_termination = t`, not yet of
     opacity >= 1 - t everywhere) are moved to the front of a tile order and run in full
     batches of `BIG_BATCHES[method] kb` tiles, then full ones of `kb = BATCH_PIXELS / ts^2` tiles
-    (`vmap`), then the rest in batches of `kb / 8` where those hold `SMALL_BATCH_MIN_TILES`
-    or more, else in full ones (XLA on CPU runs each kernel at a fixed cost, so that small
+    (`vmap`), then the rest in batches of `kb / 8` (in full ones in images of fewer than
+    `EIGHTHS_MIN_TILES` tiles; XLA on CPU runs each kernel at a fixed cost, so that small
     batches throughout cost as much as one size of large ones leaves empty), each batch under
     a `cond` that passes the state
     through when it holds no active tile, and writes its tiles back in place (the batches of a
@@ -556,8 +556,8 @@ def _scheduled_tiles(tile_functions, tiled, xs, *, method, early_termination, n_
     # batch sizes in tiles, largest first: full batches of each but the last, which takes the
     # rest
     sizes = {min(n_t, BIG_BATCHES[method] * kb), kb}
-    if kb // 8 >= SMALL_BATCH_MIN_TILES:
-        sizes.add(kb // 8)
+    if n_t >= EIGHTHS_MIN_TILES:
+        sizes.add(max(1, kb // 8))
     sizes = sorted(sizes, reverse=True)
     post = method == "post"
     corner = org.shape[1]

@@ -236,11 +236,12 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
     # the nonzero TF entries equal the one-tile render without skipping. 20 x 18 px in 4-px
     # tiles (the last column padded); with 48 pixels per batch (3 tiles; a chunk size no other
-    # case traces, so it compiles afresh) and batches of one tile allowed, full batches run
-    # beside the small ones, and for post big batches (BIG_BATCHES x 3 tiles) before them
+    # case traces, so it compiles afresh) and eighths in any image (here batches of one tile),
+    # full batches run beside the small ones, and for post big batches (BIG_BATCHES x 3 tiles)
+    # before them
     if batch_pixels is not None:
         monkeypatch.setattr(sys.modules["jaxvr.render"], "BATCH_PIXELS", batch_pixels)
-        monkeypatch.setattr(sys.modules["jaxvr.render"], "SMALL_BATCH_MIN_TILES", 1)
+        monkeypatch.setattr(sys.modules["jaxvr.render"], "EIGHTHS_MIN_TILES", 1)
     vol = datasets.marschner_lobb(12, dtype=F64)
     rng = np.random.default_rng(5)
     tau = np.where(np.arange(16) >= 7, rng.uniform(0.5, 4, 16), 0.0)
