@@ -12,9 +12,10 @@ below), `vmap`ped over a batch of tables: random, `tau = 1e6`, one non-zero bin,
 `test_end_to_end_grads` runs the composite once per parameterisation family. The split is
 what keeps this file near a minute: XLA's CPU compile time grows with the program, and a
 second-order reverse-over-reverse program of a 3-D box mean (64 table reads) takes over a minute
-to compile, so the full order-2 checks of kraus and engel (1-D, 2-D, 3-D) are marked `slow`
-and the default run checks them to order 2 in forward mode and order 1 in reverse mode (3-D:
-order 1 in reverse mode; exact to order 2 in both modes in 1-D).
+to compile, so the full order-2 checks (`test_formula_grads_full`: 2-D and 3-D, and kraus and
+engel's in 1-D) are marked `slow`; the default run checks exact in 1-D to order 2 in both modes,
+and otherwise to order 2 in forward mode and order 1 in reverse mode (kraus and engel in 3-D:
+order 1 in reverse mode only).
 
 Where the checks are taken. In the table and in `d` every formula is smooth wherever the box
 mean of `tau` is positive. In `s` they are only piecewise smooth: linear box means and the exact

@@ -114,8 +114,8 @@ def ml_scene():
     return vol, tf, cam, ref1
 
 
-# engel and exact share segment's sampling with kraus (their formulas are checked against
-# quadrature in test_preintegrate): under -m slow
+# engel and exact share segment's sampling with kraus (test_preintegrate checks exact against
+# quadrature and engel's error against exact): under -m slow
 @pytest.mark.parametrize(("method", "formula"),
                          [("post", "kraus"), ("segment", "kraus"),
                           pytest.param("segment", "engel", marks=pytest.mark.slow),
@@ -265,8 +265,8 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
     assert_close(j1, j0, rtol=1e-10)
 
 
-# post (its own band size) and frustum (bands sharing a row of corners); segment's bands are
-# post's, under -m slow
+# post and frustum (bands sharing a row of corners); segment's bands split pixel-centre rays as
+# post's do, under -m slow
 @pytest.mark.parametrize("method", ["post", pytest.param("segment", marks=pytest.mark.slow),
                                     "frustum"])
 def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch):
