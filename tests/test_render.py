@@ -353,7 +353,9 @@ def test_render_traces_once_per_configuration():
 @pytest.mark.parametrize("method", ["post", "segment", "frustum"])
 def test_no_nan_in_degenerate_scenes(method):
     ml = datasets.marschner_lobb(10, dtype=F64)
-    const = jaxvr.Volume(jnp.full((6, 6, 6), 0.5, F64), spacing=(0.4,) * 3, origin=(-1, -1, -1))
+    # a constant field (zero gradient everywhere) on the same grid: the same compiled programs
+    const = jaxvr.Volume(jnp.full(ml.shape, 0.5, F64), spacing=ml.spacing, origin=ml.origin,
+                         names=ml.names)
     single = np.zeros(16)
     single[9] = 5.0
     tfs = {
