@@ -282,13 +282,17 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
     target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
     v = jnp.asarray(rng.normal(size=16))
 
-    def run(band_pixels):  # read by render at each call, a static argument of its jit
-        monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS",
-                            dict.fromkeys(jaxvr.METHODS, band_pixels))
-        return _image_grad_jvp(vol, tf, cam, target, v, method=method, chunk=3,
+    def run(band_pixels=None):  # read by render at each call, a static argument of its jit
+        if band_pixels is not None:
+            monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS",
+                                dict.fromkeys(jaxvr.METHODS, band_pixels))
+        return _image_grad_jvp(vol, tf, cam, target, v, method=method, chunk=3, tile=None,
                                skip_empty=False)
 
-    img0, g0, j0 = run(1 << 30)
+    # one piece: render's own BAND_PIXELS exceed these 360 px. The scene, tile=None and chunk 3
+    # are the scheduled-tiles test's reference, whose compiled programs this one reuses
+    assert min(sys.modules["jaxvr.render"].BAND_PIXELS.values()) > 20 * 18
+    img0, g0, j0 = run()
     traces = _TRACES["render"]
     img1, g1, j1 = run(126)
     assert _TRACES["render"] > traces  # a trace of its own (with the bands)
