@@ -290,7 +290,8 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
                                skip_empty=False)
 
     # one piece: render's own BAND_PIXELS exceed these 360 px. The scene, tile=None and chunk 3
-    # are the scheduled-tiles test's reference, whose compiled programs this one reuses
+    # are the scheduled-tiles test's reference, whose compiled programs this one reuses when
+    # both run in one process
     assert min(sys.modules["jaxvr.render"].BAND_PIXELS.values()) > 20 * 18
     img0, g0, j0 = run()
     traces = _TRACES["render"]
