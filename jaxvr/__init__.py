@@ -6,7 +6,8 @@ The public API is this flat namespace; see the README for a tour.
 from . import datasets, io
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 
-# `jaxvr.fit` is the function (the subpackage stays importable as `jaxvr.fit` for its names)
+# the attribute `jaxvr.fit` is the function; the subpackage's other names import from it
+# (`from jaxvr.fit import SOLVERS`), and the common ones are re-exported here
 from .fit import FitResult, Laplacian, Sparsity, TotalVariation, fit, to_bounded
 from .integrals import (
     IntegralTable,

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import _checks
+
 PROJECTIONS = ("orthographic", "perspective")
 
 
@@ -36,6 +38,28 @@ class Camera(eqx.Module):
     pixel_size: Float[Array, ""]
     image_size: tuple[int, int] = eqx.field(static=True)
     projection: str = eqx.field(static=True)
+
+    def __check_init__(self):
+        if self.projection not in PROJECTIONS:
+            raise ValueError(f"projection must be one of {PROJECTIONS}, got {self.projection!r}")
+        size = self.image_size
+        if (not isinstance(size, tuple) or len(size) != 2
+                or not all(isinstance(x, (int, np.integer)) and x >= 1 for x in size)):
+            raise ValueError(f"image_size must be a tuple of two ints >= 1, got {size!r}")
+        shape = jnp.shape(self.eye)
+        if len(shape) not in (1, 2) or shape[-1] != 3:
+            raise ValueError(f"eye must have shape (3,) or (n, 3), got {shape}")
+        for name in ("forward", "right", "up"):
+            if jnp.shape(getattr(self, name)) != shape:
+                raise ValueError(f"{name} must have eye's shape {shape}, got "
+                                 f"{jnp.shape(getattr(self, name))}")
+        if jnp.shape(self.pixel_size) != shape[:-1]:
+            raise ValueError(f"pixel_size must have shape {shape[:-1]}, got "
+                             f"{jnp.shape(self.pixel_size)}")
+        for name in ("eye", "forward", "right", "up", "pixel_size"):
+            if not jnp.issubdtype(jnp.result_type(getattr(self, name)), jnp.floating):
+                raise ValueError(f"{name} must be a floating array, got "
+                                 f"{jnp.result_type(getattr(self, name))}")
 
     @property
     def height(self) -> int:
@@ -85,10 +109,21 @@ class Camera(eqx.Module):
         return origin, direction
 
 
+def _vec3(v, name):
+    """`v` as a finite float64 `(3,)` vector, else `ValueError` naming `name`."""
+    try:
+        v = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite 3-vector, got {v!r}") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be a finite 3-vector, got {v!r}")
+    return v
+
+
 def _unit(v, name):
-    v = np.asarray(v, dtype=np.float64)
+    v = _vec3(v, name)
     n = np.linalg.norm(v)
-    if v.shape != (3,) or not np.isfinite(n) or n == 0:
+    if not np.isfinite(n) or n == 0:
         raise ValueError(f"{name} must be a non-zero finite 3-vector, got {v!r}")
     return v / n
 
@@ -114,13 +149,18 @@ def look_at(
     if projection not in PROJECTIONS:
         raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
     try:
-        h, w = (int(x) for x in image_size)
+        h, w = image_size
     except (TypeError, ValueError) as err:
         raise ValueError(f"image_size must be (H, W), got {image_size!r}") from err
-    if h < 1 or w < 1:
-        raise ValueError(f"image_size must be at least (1, 1), got {(h, w)}")
-    eye64 = np.asarray(eye, np.float64)
-    fwd = _unit(np.asarray(target, np.float64) - eye64, "target - eye")
+    h, w = (_checks.count(x, "image_size entries") for x in (h, w))
+    dtype = _checks.float_dtype(dtype)
+    eye64 = _vec3(eye, "eye")
+    target64 = _vec3(target, "target")
+    with np.errstate(over="ignore"):
+        overflows = not np.all(np.isfinite(eye64.astype(dtype)))
+    if overflows:
+        raise ValueError(f"eye {eye64} overflows {dtype}")
+    fwd = _unit(target64 - eye64, "target - eye (eye and target must differ)")
     up_v = _unit(up, "up")
     if abs(float(fwd @ up_v)) > 1 - 1e-6:
         up_v = np.array([0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
@@ -128,15 +168,12 @@ def look_at(
     right /= np.linalg.norm(right)
     true_up = np.cross(right, fwd)
     if projection == "orthographic":
-        wid = float(np.linalg.norm(np.asarray(target, np.float64) - eye64)) if width is None \
-            else float(width)
-        if not wid > 0:
-            raise ValueError(f"width must be > 0, got {width}")
+        wid = float(np.linalg.norm(target64 - eye64)) if width is None \
+            else _checks.real(width, "width", lo=0, lo_open=True)
         pixel = wid / w
     else:
-        if not 0 < fov_y < 180:
-            raise ValueError(f"fov_y must be in (0, 180) degrees, got {fov_y}")
-        pixel = 2 * np.tan(np.radians(fov_y) / 2) / h
+        fov = _checks.real(fov_y, "fov_y", lo=0, hi=180, lo_open=True, hi_open=True)
+        pixel = 2 * np.tan(np.radians(fov) / 2) / h
     arr = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     return Camera(arr(eye64), arr(fwd), arr(right), arr(true_up), arr(pixel), (h, w), projection)
 
@@ -153,13 +190,13 @@ def orbit(
     fov_y: float = 30.0,
     dtype=jnp.float32,
 ) -> Camera:
-    """`n` cameras on a sphere of `radius` around `center`, looking at it, placed on a Fibonacci
-    lattice (near-uniform). Returns one batched `Camera` whose arrays have a leading axis `(n,)`
-    (map over it with `jax.vmap`); `camera_at(cams, i)` takes one out."""
-    if int(n) < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    n = int(n)
-    c = np.asarray(center, np.float64)
+    """`n` cameras on a sphere of `radius` around `center` `(3,)`, looking at it, placed on a
+    Fibonacci lattice (near-uniform); `up` `(3,)` and the other options as in `look_at`.
+    Returns one batched `Camera` whose arrays have a leading axis `(n,)` (map over it with
+    `jax.vmap`); `camera_at(cams, i)` takes one out."""
+    n = _checks.count(n, "n")
+    c = _vec3(center, "center")
+    radius = _checks.real(radius, "radius", lo=0, lo_open=True)
     golden = np.pi * (3.0 - np.sqrt(5.0))
     cams = []
     for i in range(n):
@@ -177,6 +214,12 @@ def stack_cameras(cameras) -> Camera:
     cams = list(cameras)
     if not cams:
         raise ValueError("cameras must not be empty")
+    for i, c in enumerate(cams):
+        if not isinstance(c, Camera):
+            raise ValueError(f"cameras[{i}] must be a jaxvr.Camera, got {type(c).__name__}")
+        if c.eye.ndim != 1:
+            raise ValueError(f"cameras[{i}] is already a batch of {c.eye.shape[0]} cameras: "
+                             "stack single cameras (camera_at takes one out of a batch)")
     first = cams[0]
     for c in cams:
         if c.image_size != first.image_size or c.projection != first.projection:
@@ -187,6 +230,14 @@ def stack_cameras(cameras) -> Camera:
 
 
 def camera_at(cameras: Camera, i: int) -> Camera:
-    """Camera `i` of a batched `Camera` (arrays `(n, 3)` -> `(3,)`)."""
+    """Camera `i` of a batched `Camera` (arrays `(n, 3)` -> `(3,)`); `i` in `[-n, n)` (or a
+    traced integer, unchecked)."""
+    if not isinstance(cameras, Camera) or cameras.eye.ndim != 2:
+        raise ValueError("cameras must be a batched Camera (from orbit or stack_cameras), got "
+                         + ("one camera" if isinstance(cameras, Camera)
+                            else type(cameras).__name__))
+    if not _checks.is_tracer(i):
+        n = cameras.eye.shape[0]
+        i = _checks.count(i, "i", minimum=-n, maximum=n - 1)
     return Camera(cameras.eye[i], cameras.forward[i], cameras.right[i], cameras.up[i],
                   cameras.pixel_size[i], cameras.image_size, cameras.projection)

@@ -175,7 +175,7 @@ def main(argv=None) -> int:
     ff.add_argument("--scene", choices=("default", "marschner_lobb", "two_field", "ct_head"),
                     default="default")
     ff.add_argument("--solver", action="append", help="repeatable; default lm (see "
-                    "jaxvr.fit.SOLVERS)")
+                    "`from jaxvr.fit import SOLVERS`)")
     ff.add_argument("--steps", type=int, default=15, help="solver steps (default 15)")
     ff.add_argument("--views", type=int, default=4, help="training views (default 4)")
     ff.add_argument("--method", choices=("post", "segment", "frustum"), default="frustum")

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvr import io
+from jaxvr import _checks, io
 from jaxvr.volume import Volume
 
 __all__ = [
@@ -67,7 +67,7 @@ def _unit_cube_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _cast(a: np.ndarray, dtype) -> jnp.ndarray:
-    return jnp.asarray(a.astype(np.dtype(dtype)))
+    return jnp.asarray(a.astype(_checks.float_dtype(dtype)))
 
 
 def marschner_lobb_function(x, y, z, *, f_m: float = ML_F_M, alpha: float = ML_ALPHA):
@@ -160,6 +160,8 @@ def textured_isosurface(
     paper's Fig. 6 construction. `volume` keeps its fields; the result has one more field
     (cast to `volume.dtype`), so `volume` may have at most 2.
     """
+    if not isinstance(volume, Volume):
+        raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
     d = np.asarray(direction, dtype=np.float64)
     if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.any(d != 0):
         raise ValueError(

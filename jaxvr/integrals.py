@@ -285,6 +285,11 @@ def check_box(table: IntegralTable, s_lo, s_hi, lookup: str, names=("s_lo", "s_h
     last axis and `lookup` is one of `LOOKUPS`."""
     _check_points(table, s_lo, names[0])
     _check_points(table, s_hi, names[1])
+    try:
+        np.broadcast_shapes(s_lo.shape, s_hi.shape)
+    except ValueError:
+        raise ValueError(f"{names[0]} {s_lo.shape} and {names[1]} {s_hi.shape} do not "
+                         "broadcast to one shape") from None
     if lookup not in LOOKUPS:
         raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
 

@@ -12,17 +12,20 @@ data converted to float32 and floating data kept in its dtype. Image and raw-arr
 
 from __future__ import annotations
 
+import functools
 import gzip
 import math
 import os
 import plistlib
 import tarfile
+import traceback
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from jaxvr import _checks
 from jaxvr.volume import Volume
 
 __all__ = [
@@ -46,10 +49,40 @@ PathLike = str | os.PathLike
 # helpers
 
 
+_PASS_THROUGH = (FileNotFoundError, IsADirectoryError, PermissionError, ImportError)
+_JAXVR_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
+def _file_errors(kind: str):
+    """Decorate a reader: what its libraries raise on a file that is not a readable `kind`
+    (a corrupt or foreign file) becomes a `ValueError` naming the path; missing files,
+    permissions and the reader's own `ValueError`s pass unchanged."""
+    def wrap(read):
+        @functools.wraps(read)
+        def reader(path, *args, **kwargs):
+            try:
+                return read(path, *args, **kwargs)
+            except _PASS_THROUGH:
+                raise
+            except Exception as err:
+                tb = traceback.extract_tb(err.__traceback__)
+                if isinstance(err, ValueError) and os.path.dirname(
+                        os.path.abspath(tb[-1].filename)) == _JAXVR_DIR:
+                    raise  # ours, naming the argument already
+                where = path if isinstance(path, (str, os.PathLike)) else "path_or_paths"
+                raise ValueError(f"{os.fspath(where) if not isinstance(where, str) else where}"
+                                 f" is not a readable {kind} ({type(err).__name__}: {err})") \
+                    from err
+        return reader
+    return wrap
+
+
 def _atomic_write(path: PathLike, write: Callable[[str], None]) -> None:
     """Call `write(tmp)` on a temporary name next to `path`, then move it onto `path`."""
     path = os.fspath(path)
     directory, base = os.path.split(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"path: the directory {directory} of {path} does not exist")
     tmp = os.path.join(directory, f".{base}.{uuid.uuid4().hex}.tmp")
     try:
         write(tmp)
@@ -111,6 +144,7 @@ def write_exr(path: PathLike, rgba) -> None:
     _atomic_write(path, write)
 
 
+@_file_errors('OpenEXR image')
 def read_exr(path: PathLike) -> np.ndarray:
     """Read an OpenEXR image as float32 RGBA `(H, W, 4)` (NumPy).
 
@@ -165,11 +199,16 @@ def write_png(path: PathLike, rgba, *, background: Sequence[float] = (0.0, 0.0, 
     _atomic_write(path, lambda tmp: iio.imwrite(tmp, out, extension=".png"))
 
 
+@_file_errors('PNG image')
 def read_png(path: PathLike) -> np.ndarray:
     """Read a PNG as stored: `uint8` `(H, W, C)` (C = 3 or 4; greyscale gives `(H, W, 1)`)."""
     import imageio.v3 as iio
 
-    img = np.asarray(iio.imread(os.fspath(path), extension=".png"))
+    path = os.fspath(path)
+    with open(path, "rb") as f:  # imageio leaves a foreign file open when it fails on it
+        if f.read(8) != b"\x89PNG\r\n\x1a\n":
+            raise ValueError(f"{path} is not a readable PNG image (no PNG signature)")
+    img = np.asarray(iio.imread(path, extension=".png"))
     return img[..., None] if img.ndim == 2 else img
 
 
@@ -177,6 +216,7 @@ def read_png(path: PathLike) -> np.ndarray:
 # volumes
 
 
+@_file_errors('.npy array')
 def read_npy(
     path: PathLike,
     *,
@@ -209,9 +249,17 @@ def read_raw(
     `offset` a number of header bytes to skip. The file must hold exactly
     `offset + nz·ny·nx·itemsize` bytes.
     """
-    shape = tuple(int(s) for s in shape)
-    if len(shape) != 3 or min(shape) < 1:
+    try:
+        shape = tuple(_checks.count(s, "shape entries") for s in shape)
+    except TypeError:
+        raise ValueError(f"shape must be 3 positive sizes (nz, ny, nx); got {shape!r}") from None
+    if len(shape) != 3:
         raise ValueError(f"shape must be 3 positive sizes (nz, ny, nx); got {shape}")
+    offset = _checks.count(offset, "offset", minimum=0)
+    try:
+        np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"dtype must be a NumPy dtype, got {dtype!r}") from None
     if byte_order not in _BYTE_ORDERS:
         raise ValueError(f"byte_order must be one of {sorted(_BYTE_ORDERS)}; got {byte_order!r}")
     dt = np.dtype(dtype).newbyteorder(_BYTE_ORDERS[byte_order])
@@ -227,6 +275,7 @@ def read_raw(
     return Volume(_volume_array(arr, "path"), spacing=spacing, origin=origin, names=names)
 
 
+@_file_errors('TIFF volume')
 def read_tiff_stack(
     path_or_paths: PathLike | Sequence[PathLike],
     *,
@@ -268,6 +317,7 @@ def read_tiff_stack(
     return Volume(_volume_array(arr, "path_or_paths"), spacing=spacing, origin=origin, names=names)
 
 
+@_file_errors('NIfTI image')
 def read_nifti(
     path: PathLike,
     *,
@@ -370,6 +420,7 @@ def _read_nifti1_minimal(
     return _nifti_volume(data, zooms, path, origin=origin, names=names)
 
 
+@_file_errors('InVesalius 3 project')
 def read_inv3(path: PathLike, *, names: Sequence[str] | None = None) -> Volume:
     """Read an InVesalius 3 project (`.inv3`, a gzip tar) as a one-field `Volume`.
 
@@ -405,6 +456,7 @@ def read_inv3(path: PathLike, *, names: Sequence[str] | None = None) -> Volume:
     return Volume(_volume_array(arr, "path"), spacing=spacing, names=names)
 
 
+@_file_errors('netCDF-3 file')
 def read_netcdf(
     path: PathLike,
     variable: str,

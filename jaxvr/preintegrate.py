@@ -24,8 +24,10 @@ Surfaceness (paper Eq. 9-10) scales the optical depth `d * mean tau` by
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from . import _checks
 from ._numerics import attenuated_length, opacity_from_depth, ratio
 from .integrals import (
     IntegralTable,
@@ -42,6 +44,42 @@ DEFAULT_EPS = 1e-10
 def _check_formula(formula: str, allowed=FORMULAS):
     if formula not in allowed:
         raise ValueError(f"formula must be one of {allowed}, got {formula!r}")
+
+
+def _check_length(d, batch: tuple, name: str = "d"):
+    """`d` as an array that broadcasts to the batch shape `batch`; concrete values must be
+    finite and >= 0 (a negative length would give a negative opacity)."""
+    if not _checks.is_tracer(d):
+        try:
+            np.asarray(d, np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be an array of lengths, got {d!r}") from None
+    shape = tuple(np.shape(d))
+    try:
+        ok = np.broadcast_shapes(shape, batch) == tuple(batch)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} has shape {shape}, which does not broadcast to the batch "
+                         f"shape {tuple(batch)}")
+    if not _checks.is_tracer(d):
+        v = np.asarray(d)
+        if not np.all(np.isfinite(v)) or np.any(v < 0):
+            raise ValueError(f"{name} must be finite and >= 0 (segment lengths)")
+    return d
+
+
+def _check_values(table, s_a, s_b, lookup, names):
+    """The two value arrays `(..., F)` checked (`check_box`; concrete values finite)."""
+    s_a, s_b = jnp.asarray(s_a), jnp.asarray(s_b)
+    check_box(table, s_a, s_b, lookup, names=names)
+    _checks.finite(s_a, names[0])
+    _checks.finite(s_b, names[1])
+    return s_a, s_b
+
+
+def _check_eps(eps):
+    return eps if _checks.is_tracer(eps) else _checks.real(eps, "eps", lo=0)
 
 
 def _optical_scale(d, s_mid, surfaceness, gradient, dtype):
@@ -80,6 +118,10 @@ def colour_from_means(
     absolute `eps_abs`) or Eq. 6 (`"engel"`) for the colour. Returns `(rgb (..., 3), alpha (...))`.
     """
     _check_formula(formula, ("kraus", "engel"))
+    mean = jnp.asarray(mean)
+    if mean.ndim < 1 or mean.shape[-1] != 4:
+        raise ValueError(f"mean must have shape (..., 4) (mean tau, mean tau*c), got {mean.shape}")
+    d = _check_length(d, mean.shape[:-1])
     rgb, alpha = colour_planes(mean[..., 0], [mean[..., c] for c in (1, 2, 3)], d,
                                formula=formula, eps_abs=eps_abs)
     return jnp.stack(rgb, axis=-1), alpha
@@ -113,7 +155,6 @@ def absolute_eps(eps, table: IntegralTable, dtype) -> Float[Array, ""]:
     return jnp.where(eps > 0, jnp.maximum(scaled, floor), scaled)
 
 
-@eqx.filter_jit
 def preintegrate_box(
     tf,
     s_min: Float[Array, "*b F"],
@@ -138,8 +179,16 @@ def preintegrate_box(
     """
     _check_formula(formula, ("kraus", "engel"))
     table = _as_table(tf)
-    s_min, s_max = jnp.asarray(s_min), jnp.asarray(s_max)
-    check_box(table, s_min, s_max, lookup, names=("s_min", "s_max"))
+    s_min, s_max = _check_values(table, s_min, s_max, lookup, ("s_min", "s_max"))
+    d = _check_length(d, np.broadcast_shapes(s_min.shape, s_max.shape)[:-1])
+    return _preintegrate_box(table, s_min, s_max, d, formula=formula, eps=_check_eps(eps),
+                             lookup=lookup, min_texel=min_texel, surfaceness=surfaceness,
+                             gradient=gradient)
+
+
+@eqx.filter_jit
+def _preintegrate_box(table, s_min, s_max, d, *, formula, eps, lookup, min_texel, surfaceness,
+                      gradient):
     rgb, alpha = preintegrate_box_planes(
         table, s_min, s_max, d, formula=formula, eps_abs=absolute_eps(eps, table, s_min.dtype),
         lookup=lookup, min_texel=min_texel, surfaceness=surfaceness, gradient=gradient)
@@ -170,7 +219,6 @@ def colour_means(table: IntegralTable, mean: tuple) -> list:
     return list(mean[1:])
 
 
-@eqx.filter_jit
 def preintegrate(
     tf,
     s_front: Float[Array, "*b F"],
@@ -203,12 +251,20 @@ def preintegrate(
     """
     _check_formula(formula)
     table = _as_table(tf)
-    s_front, s_back = jnp.asarray(s_front), jnp.asarray(s_back)
-    check_box(table, s_front, s_back, lookup, names=("s_front", "s_back"))
+    s_front, s_back = _check_values(table, s_front, s_back, lookup, ("s_front", "s_back"))
     if s_front.shape != s_back.shape:
         raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
+    d = _check_length(d, s_front.shape[:-1])
+    return _preintegrate(table, s_front, s_back, d, formula=formula, eps=_check_eps(eps),
+                         lookup=lookup, min_texel=min_texel, surfaceness=surfaceness,
+                         gradient=gradient)
+
+
+@eqx.filter_jit
+def _preintegrate(table, s_front, s_back, d, *, formula, eps, lookup, min_texel, surfaceness,
+                  gradient):
     if formula != "exact":
-        return preintegrate_box(
+        return _preintegrate_box(
             table, jnp.minimum(s_front, s_back), jnp.maximum(s_front, s_back), d,
             formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
             surfaceness=surfaceness, gradient=gradient,
@@ -216,10 +272,9 @@ def preintegrate(
     dt = table.table.dtype
     d_eff = _optical_scale(d, 0.5 * (s_front + s_back), surfaceness, gradient, dt)
     d_eff = jnp.broadcast_to(d_eff, s_front.shape[:-1])
-    return exact_segment(table, s_front, s_back, d_eff)
+    return _exact_segment(table, s_front, s_back, d_eff)
 
 
-@eqx.filter_jit
 def exact_segment(
     tf,
     s_front: Float[Array, "*b F"],
@@ -234,7 +289,8 @@ def exact_segment(
     where any field crosses an interior bin boundary (at most `sum_f (R_f - 1)` of them); on a
     piece of length `l_j` with constant `tau_j`, `tau_j c_j` and optical depth `x_j = d tau_j l_j`
     the emission is `tau_j c_j d l_j phi(x_j)` (`phi(x) = (1 - e^-x) / x`), attenuated by
-    `exp(-sum_{i<j} x_i)`. Returns `(rgb (..., 3), alpha (...))`.
+    `exp(-sum_{i<j} x_i)`. `s_front`, `s_back` `(..., F)`, `d` `(...)` (world length, broadcast
+    against the batch). Returns `(rgb (..., 3), alpha (...))`.
 
     `max_cuts` (static): consider only the first `max_cuts` boundaries above the lower end on
     each axis instead of all `R_f - 1` (much cheaper for short segments). The result is exact
@@ -242,6 +298,17 @@ def exact_segment(
     guarantees that (the reference renderer bounds it from the data's largest gradient).
     """
     table = _as_table(tf)
+    s_front, s_back = _check_values(table, s_front, s_back, "linear", ("s_front", "s_back"))
+    if s_front.shape != s_back.shape:
+        raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
+    d = _check_length(d, s_front.shape[:-1])
+    if max_cuts is not None:
+        max_cuts = _checks.count(max_cuts, "max_cuts")
+    return _exact_segment(table, s_front, s_back, d, max_cuts=max_cuts)
+
+
+@eqx.filter_jit
+def _exact_segment(table, s_front, s_back, d, *, max_cuts=None):
     ua, ub = table.to_bins(s_front), table.to_bins(s_back)
     du = ub - ua
     cuts = []

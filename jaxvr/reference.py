@@ -19,9 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks
 from .camera import Camera
 from .integrals import IntegralTable
-from .preintegrate import exact_segment
+from .preintegrate import _exact_segment
 from .render import _as_integral_table, _ray_box, bounding_sphere
 from .tf.surfaceness import Surfaceness
 from .volume import Volume
@@ -76,7 +77,7 @@ def _reference_impl(volume: Volume, table: IntegralTable, camera: Camera, n_step
             t_mid = t - 0.5 * h
             gmag = grad_volume.sample(origin + t_mid[..., None] * direction)
             d = seg_len * surfaceness.extinction_scale(0.5 * (prev + cur), gmag)
-        rgb, alpha = exact_segment(table, prev, cur, d, max_cuts=max_cuts)
+        rgb, alpha = _exact_segment(table, prev, cur, d, max_cuts=max_cuts)
         seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
         return (acc + (1.0 - acc[..., 3:]) * seg, cur), None
 
@@ -125,16 +126,24 @@ def render_reference(
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
     if not isinstance(camera, Camera) or camera.eye.ndim != 1:
         raise ValueError("camera must be a single (unbatched) jaxvr.Camera")
-    s = int(subpixels)
-    if s < 1:
-        raise ValueError(f"subpixels must be >= 1, got {subpixels}")
+    s = _checks.count(subpixels, "subpixels")
     if step is None:
         step = float(min(volume.spacing)) / 16
-    if not step > 0:
-        raise ValueError(f"step must be > 0, got {step}")
+    step = _checks.real(step, "step", lo=0, lo_open=True)
+    table0 = _as_integral_table(tf)
+    if table0.ndim != volume.n_fields:
+        raise ValueError(f"tf has {table0.ndim} dimensions but the volume has "
+                         f"{volume.n_fields} fields")
+    if surfaceness is not None:
+        if not isinstance(surfaceness, Surfaceness):
+            raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
+                             f"{type(surfaceness).__name__}")
+        if surfaceness.ndim != volume.n_fields:
+            raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
+                             f"{volume.n_fields}")
     _, radius = bounding_sphere(volume)
     n_steps = max(1, int(math.ceil(2 * radius / step)))
-    max_cuts = _max_cuts(volume, _as_integral_table(tf), step)
+    max_cuts = _max_cuts(volume, table0, step)
     with jax.enable_x64(True):
         to64 = lambda x: x.astype(jnp.float64) if eqx.is_inexact_array(x) else x  # noqa: E731
         vol64 = jax.tree_util.tree_map(to64, volume)

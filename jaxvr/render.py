@@ -30,8 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import _checks
 from .camera import Camera, camera_at
 from .integrals import (
+    LOOKUPS,
     IntegralTable,
     _prefix_tables,
     box_mean,
@@ -40,10 +42,10 @@ from .integrals import (
 )
 from .preintegrate import (
     DEFAULT_EPS,
+    _exact_segment,
     absolute_eps,
     colour_means,
     colour_planes,
-    exact_segment,
     preintegrate_box_planes,
 )
 from .shearwarp import plan as shearwarp_plan
@@ -74,6 +76,16 @@ class Phong(eqx.Module):
     shininess: float = eqx.field(default=32.0, kw_only=True)
     field: int = eqx.field(static=True, default=0, kw_only=True)
 
+    def __check_init__(self):
+        for name in ("ambient", "diffuse", "specular", "shininess"):
+            value = getattr(self, name)
+            if _checks.is_tracer(value):
+                continue
+            v = np.asarray(value)
+            if v.shape != () or not np.isfinite(v) or v < 0:
+                raise ValueError(f"Phong {name} must be a finite number >= 0, got {value!r}")
+        _checks.count(self.field, "Phong field", minimum=0)
+
 
 def bounding_sphere(volume: Volume) -> tuple[np.ndarray, float]:
     """Centre `(3,)` and radius of the sphere around the box of voxel centres."""
@@ -89,18 +101,17 @@ def slice_depths(
     spaced: `n_slices` of them, or as many as `slice_distance` (world units along the view
     direction) needs. The count is static (it depends only on the volume's size), so the camera
     may be traced. Perspective depths are kept in front of the eye."""
+    if not isinstance(camera, Camera) or camera.eye.ndim != 1:
+        raise ValueError("slice_depths takes one camera (for a batch: jax.vmap over it, or "
+                         "resolve_depths)")
     centre, radius = bounding_sphere(volume)
     if (n_slices is None) == (slice_distance is None):
         raise ValueError("give exactly one of n_slices and slice_distance")
     if slice_distance is not None:
-        if not slice_distance > 0:
-            raise ValueError(f"slice_distance must be > 0, got {slice_distance}")
-        n = int(math.ceil(2 * radius / slice_distance - 1e-9)) + 1
-        step = float(slice_distance)
+        step = _checks.real(slice_distance, "slice_distance", lo=0, lo_open=True)
+        n = int(math.ceil(2 * radius / step - 1e-9)) + 1
     else:
-        n = int(n_slices)
-        if n < 2:
-            raise ValueError(f"n_slices must be >= 2, got {n_slices}")
+        n = _checks.count(n_slices, "n_slices", minimum=2)
         step = 2 * radius / (n - 1)
     dt = camera.eye.dtype
     zc = jnp.dot(jnp.asarray(centre, dt) - camera.eye, camera.forward)
@@ -129,6 +140,11 @@ def resolve_depths(volume: Volume, camera: Camera, *, n_slices=None, slice_dista
     depths = jnp.asarray(depths)
     if depths.ndim != 1 or depths.shape[0] < 2:
         raise ValueError(f"depths must have shape (S,) with S >= 2, got {depths.shape}")
+    if not jnp.issubdtype(depths.dtype, jnp.floating):
+        depths = depths.astype(camera.eye.dtype)
+    _checks.finite(depths, "depths")
+    if not _checks.is_tracer(depths) and not np.all(np.diff(np.asarray(depths)) > 0):
+        raise ValueError(f"depths must be strictly increasing (front to back), got {depths}")
     if batched:
         depths = jnp.broadcast_to(depths, (camera.eye.shape[0], depths.shape[0]))
     return depths
@@ -503,9 +519,7 @@ def resolve_tile(tile, image_size) -> int | None:
         if tile != "auto":
             raise ValueError(f"tile must be an int >= 1, 'auto' or None, got {tile!r}")
         return auto_tile(image_size)
-    if tile is not None and int(tile) < 1:
-        raise ValueError(f"tile must be >= 1 or None, got {tile}")
-    return None if tile is None else int(tile)
+    return None if tile is None else _checks.count(tile, "tile")
 
 
 # pixels per batch of tiles in `_scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
@@ -741,7 +755,7 @@ def _classify(table, prev, cur, d, grad, *, method, formula, eps, eps_abs, looku
         return colour_planes(mean[0], colour_means(table, mean), d, formula="kraus",
                              eps_abs=eps_abs)
     if method == "segment" and formula == "exact":
-        rgb, alpha = exact_segment(table, prev, cur, d)
+        rgb, alpha = _exact_segment(table, prev, cur, d)
         return tuple(rgb[..., c] for c in range(3)), alpha
     if method == "segment":
         s_min, s_max = _box_of([prev, cur])
@@ -887,11 +901,22 @@ def render(
     if formula != "kraus" and method == "post":
         raise ValueError("method='post' classifies single samples; formula does not apply "
                          "(leave it at 'kraus')")
+    if surfaceness is not None and not isinstance(surfaceness, Surfaceness):
+        raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
+                         f"{type(surfaceness).__name__}")
+    if shading is not None and not isinstance(shading, Phong):
+        raise ValueError(f"shading must be a jaxvr.Phong or None, got {type(shading).__name__}")
     if (surfaceness is not None or shading is not None) and method != "frustum":
         raise ValueError("surfaceness and shading need the frustum's gradients: "
                          "use method='frustum'")
+    if lookup not in LOOKUPS:
+        raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
+    eps = _checks.real(eps, "eps", lo=0)
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
+    if volume.dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"render needs a float32 or float64 volume, got {volume.dtype} (build "
+                         "the Volume from float32 fields)")
     if not isinstance(camera, Camera):
         raise ValueError(f"camera must be a jaxvr.Camera, got {type(camera).__name__}")
     table = _as_integral_table(tf)
@@ -901,12 +926,14 @@ def render(
     if surfaceness is not None and surfaceness.ndim != volume.n_fields:
         raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
                          f"{volume.n_fields}")
+    if shading is not None and shading.field >= volume.n_fields:
+        raise ValueError(f"shading.field = {shading.field}, but the volume has "
+                         f"{volume.n_fields} field(s)")
     if slicing not in SLICINGS:
         raise ValueError(f"slicing must be one of {SLICINGS}, got {slicing!r}")
     if chunk is None:
         chunk = DEFAULT_CHUNK[slicing]
-    if int(chunk) < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    chunk = _checks.count(chunk, "chunk")
     layouts = None
     if slicing == "object":
         if camera.projection != "orthographic":
@@ -920,12 +947,11 @@ def render(
                              "n_slices or slice_distance, not depths")
         if n_slices is not None and slice_distance is not None:
             raise ValueError("give n_slices or slice_distance, not both")
-        if n_slices is not None and int(n_slices) < 2:
-            raise ValueError(f"n_slices must be >= 2, got {n_slices}")
-        if slice_distance is not None and not float(slice_distance) > 0:
-            raise ValueError(f"slice_distance must be > 0, got {slice_distance}")
-        if int(oversample) != oversample or not 1 <= int(oversample) <= 8:
-            raise ValueError(f"oversample must be an integer in [1, 8], got {oversample!r}")
+        if n_slices is not None:
+            n_slices = _checks.count(n_slices, "n_slices", minimum=2)
+        if slice_distance is not None:
+            slice_distance = _checks.real(slice_distance, "slice_distance", lo=0, lo_open=True)
+        oversample = _checks.count(oversample, "oversample", maximum=8)
         layouts = shearwarp_plan(volume, camera, n_slices=n_slices,
                                  slice_distance=slice_distance, oversample=int(oversample))
         n_steps = min(lay[1] for lay in layouts) - (0 if method == "post" else 1)
@@ -942,6 +968,7 @@ def render(
             else background
         if bg.shape != (3,):
             raise ValueError(f"background must be an RGB triple, got shape {bg.shape}")
+        _checks.finite(bg, "background")
         background = tuple(float(x) for x in bg) if isinstance(bg, np.ndarray) else bg
     tile = resolve_tile(tile, camera.image_size)
     if not 0.0 <= float(early_termination) < 1.0:

@@ -400,6 +400,8 @@ class Volume(eqx.Module):
             points = np.asarray(points)
         if points.ndim < 1 or points.shape[-1] != 3:
             raise ValueError(f"points must have shape (..., 3) (world x, y, z); got {points.shape}")
+        if not _is_tracer(points) and not np.all(np.isfinite(np.asarray(points))):
+            raise ValueError("points contains NaN or Inf")
         return jnp.asarray(_as_field_array(points, self.dtype))
 
     def sample(self, points: ArrayLike) -> Float[Array, "*batch F"]:

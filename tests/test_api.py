@@ -7,7 +7,7 @@ import jaxvr
 
 SHAPE = re.compile(r"\([^()]*(,|\.\.\.)[^()]*\)")  # "(H, W, 4)", "(3,)", "(..., F)"
 # constants and abstract bases, which take no arrays
-NO_ARRAYS = {"jaxvr.FORMULAS", "jaxvr.METHODS", "jaxvr.AbstractTF"}
+NO_ARRAYS = {"jaxvr.FORMULAS", "jaxvr.METHODS"}
 
 
 MODULES = (jaxvr, jaxvr.datasets, jaxvr.io)

@@ -416,7 +416,7 @@ def test_background_makes_the_image_opaque():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"n_slices": 0}, "n_slices must be >= 2"),
+        ({"n_slices": 0}, "n_slices must be an integer >= 2"),
         ({"method": "raycast"}, "method must be one of"),
         ({"formula": "exact", "method": "frustum"}, "use method='segment'"),
         ({"n_slices": 4, "slice_distance": 0.1}, "exactly one of n_slices and slice_distance"),
@@ -439,7 +439,7 @@ def test_tf_dimension_must_match_fields():
 
 
 def test_camera_with_zero_size_image_raises():
-    with pytest.raises(ValueError, match="image_size must be at least"):
+    with pytest.raises(ValueError, match="image_size entries must be an integer >= 1"):
         look_at((3, 1, 1), (0, 0, 0), image_size=(0, 4))
 
 

@@ -188,7 +188,7 @@ def test_early_termination_error_is_bounded(ml):
     (dict(depths=jnp.linspace(0, 1, 4)), "not depths"),
     (dict(oversample=0), "oversample must be an integer"),
     (dict(oversample=1.5), "oversample must be an integer"),
-    (dict(n_slices=1), "n_slices must be >= 2"),
+    (dict(n_slices=1), "n_slices must be an integer >= 2"),
     (dict(slicing="sheared"), "slicing must be one of"),
 ])
 def test_bad_object_slicing_arguments(ml, kwargs, match):

@@ -169,7 +169,7 @@ def test_surfaceness_lookup_and_validation():
                  [0.0, 0.25, 1.0, 1.0, 0.0], atol=0)
     with pytest.raises(ValueError, match=r"chi must lie in \[0, 1\]"):
         Surfaceness(jnp.asarray([0.0, 2.0]), domain=[(0, 1)])
-    with pytest.raises(ValueError, match="g0 must be > 0"):
+    with pytest.raises(ValueError, match="g0 must be finite and > 0"):
         Surfaceness(jnp.asarray([0.0, 1.0]), domain=[(0, 1)], g0=0.0)
 
 

@@ -27,12 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .. import _checks
 from ..camera import Camera
 from ..integrals import box_mean, integral_table
 from ..preintegrate import DEFAULT_EPS
 from ..render import METHODS, render
 from ..sharding import device_mesh
-from ..tf._base import AbstractTF
+from ..tf._base import AbstractTF, TFTable
 from ..tf.gaussian import GaussianMixture
 from ..tf.grid import Grid
 from ..tf.piecewise import PiecewiseLinear
@@ -471,10 +472,22 @@ def fit(
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-    if int(max_steps) < 0:
-        raise ValueError(f"max_steps must be >= 0, got {max_steps}")
-    if int(checkpoint_every) < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    max_steps = _checks.count(max_steps, "max_steps", minimum=0)
+    checkpoint_every = _checks.count(checkpoint_every, "checkpoint_every")
+    rtol = _checks.real(rtol, "rtol", lo=0)
+    atol = _checks.real(atol, "atol", lo=0)
+    eps = _checks.real(eps, "eps", lo=0)
+    if callback is not None and not callable(callback):
+        raise ValueError(f"callback must be callable (step, loss, tf) or None, got "
+                         f"{type(callback).__name__}")
+    if ground_truth_tf is not None:
+        gt_ndim = getattr(ground_truth_tf, "ndim", None)
+        if not isinstance(ground_truth_tf, (AbstractTF, TFTable)):
+            raise ValueError(f"ground_truth_tf must be a transfer function or TFTable, got "
+                             f"{type(ground_truth_tf).__name__}")
+        if gt_ndim != volume.n_fields:
+            raise ValueError(f"ground_truth_tf has {gt_ndim} dimensions but the volume has "
+                             f"{volume.n_fields} fields")
     bg = np.asarray(background, np.float64)
     if bg.shape != (3,) or not np.all(np.isfinite(bg)):
         raise ValueError(f"background must be a finite RGB triple, got {background!r}")

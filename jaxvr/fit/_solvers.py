@@ -45,6 +45,7 @@ import lineax as lx
 import optax
 import optimistix as optx
 
+from .. import _checks
 from ._cgls import CGLS
 
 SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs", "nonlinear_cg", "adam", "lbfgsb",
@@ -304,7 +305,8 @@ def make_driver(solver, *, tf, rtol: float, atol: float, options: dict) -> Abstr
         return OptimistixDriver(optx.NonlinearCG(rtol=rtol, atol=atol), name=solver,
                                 least_squares=False)
     if solver == "adam":
-        lr = float(pop("learning_rate", 0.05))
+        lr = _checks.real(pop("learning_rate", 0.05), "solver_options['learning_rate']", lo=0,
+                          lo_open=True)
         _no_more(opts, solver)
         return OptimistixDriver(optx.OptaxMinimiser(optax.adam(lr), rtol=rtol, atol=atol),
                                 name=solver, least_squares=False)
@@ -312,7 +314,8 @@ def make_driver(solver, *, tf, rtol: float, atol: float, options: dict) -> Abstr
     lower, upper = tf.bounds()
     lower = eqx.filter(lower, eqx.is_inexact_array)
     upper = eqx.filter(upper, eqx.is_inexact_array)
-    tol = float(pop("tol", max(atol, 1e-12)))
+    tol = _checks.real(pop("tol", max(atol, 1e-12)), "solver_options['tol']", lo=0,
+                       lo_open=True)
     if solver == "lbfgsb":
         keys = ("history_size", "maxls", "max_stepsize", "min_stepsize")
     else:

@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import _checks
+
 PARAMETERIZATIONS = ("softplus", "bounded")
 
 
@@ -90,6 +92,14 @@ class TFTable(eqx.Module):
             raise ValueError(
                 f"domain has {len(self.domain)} pairs but tau has {self.tau.ndim} axes"
             )
+        check_domain(self.domain, self.tau.ndim)
+        if 0 in self.tau.shape:
+            raise ValueError(f"tau must have at least one bin per axis, got shape {self.tau.shape}")
+        # concrete tables only (inside jit the values are unknown)
+        check_concrete_finite(self.tau, "tau")
+        check_concrete_finite(self.tau_c, "tau_c")
+        if not isinstance(self.tau, jax.core.Tracer) and np.any(np.asarray(self.tau) < 0):
+            raise ValueError("tau must be >= 0 everywhere")
 
     @property
     def ndim(self) -> int:
@@ -103,7 +113,8 @@ class TFTable(eqx.Module):
 
 
 class AbstractTF(eqx.Module):
-    """A transfer-function parameterisation: anything whose `table()` is a `TFTable`.
+    """A transfer-function parameterisation: anything whose `table()` is a `TFTable` (`tau`
+    `(R_1, ..., R_F)`, `tau_c` `(R_1, ..., R_F, 3)`) with `ndim` = F TF dimensions.
 
     Subclasses are equinox modules, so `jit`, `grad` and `vmap` go through them; their
     `parameterization` is `"softplus"` (unconstrained raw parameters mapped to a valid table) or
@@ -133,26 +144,30 @@ def full_like_tree(module, value_fn):
 
 
 def as_float_array(x, name: str, dtype=None) -> Array:
-    """`x` as a jax float array (float32 for non-float input unless `dtype` is given)."""
-    arr = jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype=dtype)
+    """`x` as a jax float array (float32 for non-float input unless `dtype` is given, which must
+    be a floating dtype)."""
+    if dtype is not None:
+        dtype = _checks.float_dtype(dtype)
+    try:
+        arr = jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype=dtype)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of numbers, got {x!r}") from err
     if not jnp.issubdtype(arr.dtype, jnp.floating):
         arr = arr.astype(jnp.float32)
     return arr
 
 
-def check_concrete_finite(x, name: str) -> None:
-    """Raise `ValueError` naming `name` if a concrete array holds NaN or Inf (tracers pass)."""
-    if isinstance(x, jax.core.Tracer):
-        return
-    arr = np.asarray(x)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or Inf")
+check_concrete_finite = _checks.finite
 
 
-def normalize_shape(shape: Sequence[int] | int, ndim: int | None = None) -> tuple[int, ...]:
-    shape = (int(shape),) if np.isscalar(shape) else tuple(int(r) for r in shape)
-    if ndim is not None and len(shape) != ndim:
-        raise ValueError(f"resolution must have {ndim} entries, got {shape}")
-    if any(r < 1 for r in shape):
-        raise ValueError(f"resolution entries must be >= 1, got {shape}")
-    return shape
+def normalize_shape(shape: Sequence[int] | int, ndim: int | None = None,
+                    name: str = "resolution") -> tuple[int, ...]:
+    """`shape` (an int or a sequence of ints, each >= 1) as a tuple of ints, else `ValueError`
+    naming `name`."""
+    items = [shape] if np.isscalar(shape) else list(np.atleast_1d(np.asarray(shape, object)))
+    if not 1 <= len(items) <= 3:
+        raise ValueError(f"{name} must have 1, 2 or 3 entries, got {shape!r}")
+    out = tuple(_checks.count(r, f"{name} entries") for r in items)
+    if ndim is not None and len(out) != ndim:
+        raise ValueError(f"{name} must have {ndim} entries, got {shape!r}")
+    return out

@@ -11,6 +11,7 @@ from ._base import (
     TFTable,
     as_float_array,
     bin_centres,
+    check_concrete_finite,
     check_domain,
     check_parameterization,
     full_like_tree,
@@ -61,7 +62,9 @@ class GaussianMixture(AbstractTF):
         if means.ndim != 2 or not 1 <= means.shape[1] <= 3:
             raise ValueError(f"means must have shape (K, F) with F in 1..3, got {means.shape}")
         k, f = means.shape
+        check_concrete_finite(means, "means")
         cov = np.asarray(covariances, dtype=np.float64)
+        check_concrete_finite(cov, "covariances")
         if cov.shape == (k, f):
             cov = np.einsum("ki,ij->kij", cov**2, np.eye(f))
         if cov.shape != (k, f, f):
@@ -74,6 +77,8 @@ class GaussianMixture(AbstractTF):
             raise ValueError("covariances must be symmetric positive definite") from err
         amp = np.asarray(amplitudes, dtype=np.float64)
         col = np.asarray(colors, dtype=np.float64)
+        check_concrete_finite(amp, "amplitudes")
+        check_concrete_finite(col, "colors")
         if amp.shape != (k,) or np.any(amp < 0):
             raise ValueError(f"amplitudes must have shape {(k,)} and be >= 0, got {amp.shape}")
         if col.shape != (k, 3) or np.any(col < 0) or np.any(col > 1):

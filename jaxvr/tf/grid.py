@@ -1,10 +1,12 @@
 """Dense-grid transfer function: one free (tau, colour) per bin, in 1, 2 or 3 dimensions."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import _checks
 from ._base import (
     AbstractTF,
     TFTable,
@@ -15,6 +17,7 @@ from ._base import (
     full_like_tree,
     inverse_softplus,
     logit,
+    normalize_shape,
     positive,
     unit_interval,
 )
@@ -37,6 +40,12 @@ class Grid(AbstractTF):
     def __check_init__(self):
         check_parameterization(self.parameterization)
         check_domain(self.domain, self.raw_tau.ndim)
+        if 0 in self.raw_tau.shape:
+            raise ValueError(f"a Grid needs at least one bin per axis, got {self.raw_tau.shape}")
+        for name, x in (("raw_tau", self.raw_tau), ("raw_color", self.raw_color)):
+            # NaN only: bounds() holds infinite raw values
+            if not isinstance(x, jax.core.Tracer) and np.any(np.isnan(np.asarray(x))):
+                raise ValueError(f"{name} contains NaN")
         if self.raw_color.shape != (*self.raw_tau.shape, 3):
             raise ValueError(
                 f"color must have shape {(*self.raw_tau.shape, 3)} (tau's shape + (3,)), "
@@ -64,8 +73,10 @@ class Grid(AbstractTF):
         check_parameterization(parameterization)
         tau = as_float_array(tau, "tau", dtype)
         color = as_float_array(color, "color", tau.dtype)
-        if tau.ndim not in (1, 2, 3):
-            raise ValueError(f"tau must have 1, 2 or 3 axes, got shape {tau.shape}")
+        if tau.ndim not in (1, 2, 3) or 0 in tau.shape:
+            raise ValueError(f"tau must have 1, 2 or 3 axes of at least one bin, got shape "
+                             f"{tau.shape}")
+        tau_floor = _checks.real(tau_floor, "tau_floor", lo=0, lo_open=True)
         if color.shape != (*tau.shape, 3):
             raise ValueError(f"color must have shape {(*tau.shape, 3)}, got {color.shape}")
         dom = check_domain(domain, tau.ndim)
@@ -90,7 +101,12 @@ class Grid(AbstractTF):
         dtype=jnp.float32,
     ) -> "Grid":
         """A grid of `shape` `(R_1[, R_2[, R_3]])` with the same `tau` and `color` in every bin."""
-        shape = tuple(int(r) for r in np.atleast_1d(shape))
+        shape = normalize_shape(shape, name="shape")
+        dtype = _checks.float_dtype(dtype)
+        if np.shape(tau) != ():
+            raise ValueError(f"tau must be one number (every bin's), got shape {np.shape(tau)}")
+        if np.shape(color) != (3,):
+            raise ValueError(f"color must be one RGB triple (3,), got shape {np.shape(color)}")
         t = jnp.full(shape, tau, dtype=dtype)
         c = jnp.broadcast_to(jnp.asarray(color, dtype=dtype), (*shape, 3))
         return cls.from_table(t, c, domain=domain, parameterization=parameterization)

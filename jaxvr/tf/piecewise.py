@@ -11,6 +11,7 @@ from ._base import (
     TFTable,
     as_float_array,
     bin_centres,
+    check_concrete_finite,
     check_domain,
     check_parameterization,
     full_like_tree,
@@ -49,6 +50,8 @@ class PiecewiseLinear(AbstractTF):
         p = np.asarray(pos, np.float64)
         t = np.asarray(tau, np.float64)
         c = np.asarray(colors, np.float64)
+        for name, x in (("positions", p), ("tau", t), ("colors", c)):
+            check_concrete_finite(x, name)
         k = p.shape[0] if p.ndim == 1 else -1
         if p.ndim != 1 or k < 2:
             raise ValueError(f"positions must have shape (K,) with K >= 2, got {p.shape}")

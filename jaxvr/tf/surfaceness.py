@@ -10,6 +10,7 @@ from ._base import (
     check_concrete_finite,
     check_domain,
     check_parameterization,
+    full_like_tree,
     logit,
     unit_interval,
 )
@@ -37,16 +38,21 @@ class Surfaceness(eqx.Module):
         chi = as_float_array(chi, "chi", dtype)
         if chi.ndim == 1:
             chi = chi[None]
-        if chi.ndim != 2:
-            raise ValueError(f"chi must have shape (F, R) or (R,), got {chi.shape}")
+        if chi.ndim != 2 or not 1 <= chi.shape[0] <= 3 or chi.shape[1] < 1:
+            raise ValueError(f"chi must have shape (F, R) or (R,) with F in 1..3 and R >= 1, "
+                             f"got {chi.shape}")
         check_concrete_finite(chi, "chi")
         c = np.asarray(chi)
         if np.any(c < 0) or np.any(c > 1):
             raise ValueError("chi must lie in [0, 1]")
         self.domain = check_domain(domain, chi.shape[0])
-        g = np.broadcast_to(np.asarray(g0, np.float64), (chi.shape[0],))
-        if np.any(g <= 0):
-            raise ValueError(f"g0 must be > 0, got {g0}")
+        try:
+            g = np.broadcast_to(np.asarray(g0, np.float64), (chi.shape[0],))
+        except (TypeError, ValueError):
+            raise ValueError(f"g0 must be one number or one per field ({chi.shape[0]}), got "
+                             f"{g0!r}") from None
+        if not np.all(np.isfinite(g)) or np.any(g <= 0):
+            raise ValueError(f"g0 must be finite and > 0, got {g0}")
         self.g0 = tuple(float(x) for x in g)
         self.parameterization = parameterization
         if parameterization == "softplus":
@@ -77,3 +83,11 @@ class Surfaceness(eqx.Module):
         chi = self.chi(s_mid)
         g0 = jnp.asarray(self.g0, dtype=grad_mag.dtype).reshape((1,) * (grad_mag.ndim - 1) + (-1,))
         return jnp.prod(1.0 - chi * (1.0 - grad_mag / g0), axis=-1)
+
+    def bounds(self) -> tuple["Surfaceness", "Surfaceness"]:
+        """Box bounds `(lower, upper)` for jaxopt, copies whose `raw_chi` `(F, R)` holds the
+        bounds: `chi in [0, 1]` (bounded); unbounded (`-inf`, `inf`) under softplus."""
+        if self.parameterization == "softplus":
+            return (full_like_tree(self, lambda x: jnp.full_like(x, -jnp.inf)),
+                    full_like_tree(self, lambda x: jnp.full_like(x, jnp.inf)))
+        return (full_like_tree(self, jnp.zeros_like), full_like_tree(self, jnp.ones_like))

@@ -1,4 +1,4 @@
-"""Kind `fit`: recover a known TF from rendered views with `jaxvr.fit.fit`.
+"""Kind `fit`: recover a known TF from rendered views with `jaxvr.fit`.
 
 Units: `targets` (training and validation views rendered from the scene's ground-truth TF with
 the same method), then one `fit.<solver>` per solver: a `fit_resolution`² softplus grid TF from

@@ -1,0 +1,71 @@
+"""Argument checks shared by the public functions: each raises `ValueError` naming the argument
+and the value, shape or range it needed, before anything is traced."""
+
+import math
+
+import jax
+import numpy as np
+
+
+def is_tracer(x) -> bool:
+    """Whether `x` is a JAX tracer (inside `jit`/`vmap`/`grad`), whose values are unknown."""
+    return isinstance(x, jax.core.Tracer)
+
+
+def count(value, name: str, *, minimum: int = 1, maximum: int | None = None) -> int:
+    """`value` as an `int` in `[minimum, maximum]`; integral floats (`8.0`) pass, `2.5`, `True`,
+    strings, NaN and Inf raise `ValueError` naming `name`."""
+    bad = isinstance(value, (bool, np.bool_, str, bytes))
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        bad = True
+    if bad or not math.isfinite(f) or f != math.floor(f):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    n = int(f)
+    if n < minimum or (maximum is not None and n > maximum):
+        rng = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise ValueError(f"{name} must be an integer {rng}, got {value!r}")
+    return n
+
+
+def real(value, name: str, *, lo: float | None = None, hi: float | None = None,
+         lo_open: bool = False, hi_open: bool = False) -> float:
+    """`value` as a finite `float` inside the stated bounds (`lo < value` with `lo_open`, else
+    `lo <= value`; likewise `hi`), else `ValueError` naming `name` and the range."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    ok = math.isfinite(f)
+    if ok and lo is not None:
+        ok = f > lo if lo_open else f >= lo
+    if ok and hi is not None:
+        ok = f < hi if hi_open else f <= hi
+    if not ok:
+        parts = ["finite"]
+        if lo is not None:
+            parts.append(f"{'>' if lo_open else '>='} {lo:g}")
+        if hi is not None:
+            parts.append(f"{'<' if hi_open else '<='} {hi:g}")
+        raise ValueError(f"{name} must be {' and '.join(parts)}, got {value!r}")
+    return f
+
+
+def finite(x, name: str) -> None:
+    """`ValueError` naming `name` where a concrete array holds NaN or Inf (tracers pass)."""
+    if is_tracer(x):
+        return
+    if not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name} contains NaN or Inf")
+
+
+def float_dtype(dtype, name: str = "dtype") -> np.dtype:
+    """`dtype` as a NumPy floating dtype, else `ValueError` (an integer dtype would truncate)."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        raise ValueError(f"{name} must be a floating dtype, got {dtype!r}") from None
+    if not np.issubdtype(dt, np.floating):
+        raise ValueError(f"{name} must be a floating dtype (float32 or float64), got {dt}")
+    return dt
