@@ -66,6 +66,6 @@ def float_dtype(dtype, name: str = "dtype") -> np.dtype:
         dt = np.dtype(dtype)
     except TypeError:
         raise ValueError(f"{name} must be a floating dtype, got {dtype!r}") from None
-    if not np.issubdtype(dt, np.floating):
+    if not jax.numpy.issubdtype(dt, jax.numpy.floating):
         raise ValueError(f"{name} must be a floating dtype (float32 or float64), got {dt}")
     return dt

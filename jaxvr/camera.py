@@ -230,13 +230,13 @@ def stack_cameras(cameras) -> Camera:
 
 
 def camera_at(cameras: Camera, i: int) -> Camera:
-    """Camera `i` of a batched `Camera` (arrays `(n, 3)` -> `(3,)`); `i` in `[-n, n)` (or a
-    traced integer, unchecked)."""
+    """Camera `i` of a batched `Camera` (arrays `(n, 3)` -> `(3,)`); `i` in `[-n, n)` (a traced
+    integer is not checked; a slice or an index array gives a sub-batch `(k, 3)`)."""
     if not isinstance(cameras, Camera) or cameras.eye.ndim != 2:
         raise ValueError("cameras must be a batched Camera (from orbit or stack_cameras), got "
                          + ("one camera" if isinstance(cameras, Camera)
                             else type(cameras).__name__))
-    if not _checks.is_tracer(i):
+    if not _checks.is_tracer(i) and np.ndim(i) == 0 and not isinstance(i, slice):
         n = cameras.eye.shape[0]
         i = _checks.count(i, "i", minimum=-n, maximum=n - 1)
     return Camera(cameras.eye[i], cameras.forward[i], cameras.right[i], cameras.up[i],

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import gzip
+import inspect
 import math
 import os
 import plistlib
@@ -58,6 +59,8 @@ def _file_errors(kind: str):
     (a corrupt or foreign file) becomes a `ValueError` naming the path; missing files,
     permissions and the reader's own `ValueError`s pass unchanged."""
     def wrap(read):
+        arg = next(iter(inspect.signature(read).parameters))
+
         @functools.wraps(read)
         def reader(path, *args, **kwargs):
             try:
@@ -69,10 +72,9 @@ def _file_errors(kind: str):
                 if isinstance(err, ValueError) and os.path.dirname(
                         os.path.abspath(tb[-1].filename)) == _JAXVR_DIR:
                     raise  # ours, naming the argument already
-                where = path if isinstance(path, (str, os.PathLike)) else "path_or_paths"
-                raise ValueError(f"{os.fspath(where) if not isinstance(where, str) else where}"
-                                 f" is not a readable {kind} ({type(err).__name__}: {err})") \
-                    from err
+                where = os.fspath(path) if isinstance(path, (str, os.PathLike)) else "the files"
+                raise ValueError(f"{arg}: {where} is not a readable {kind} "
+                                 f"({type(err).__name__}: {err})") from err
         return reader
     return wrap
 
@@ -474,6 +476,9 @@ def read_netcdf(
     (netCDF coordinate variables may be non-uniform and are not used). Named after `variable`.
     """
     from scipy.io import netcdf_file
+
+    if not isinstance(variable, str):
+        raise ValueError(f"variable must be a variable's name (str), got {variable!r}")
 
     with netcdf_file(os.fspath(path), "r", mmap=False) as f:
         if variable not in f.variables:

@@ -79,7 +79,10 @@ def _check_values(table, s_a, s_b, lookup, names):
 
 
 def _check_eps(eps):
-    return eps if _checks.is_tracer(eps) else _checks.real(eps, "eps", lo=0)
+    """`eps` checked (finite, >= 0) and returned as given: an array stays a dynamic argument."""
+    if not _checks.is_tracer(eps):
+        _checks.real(eps, "eps", lo=0)
+    return eps
 
 
 def _optical_scale(d, s_mid, surfaceness, gradient, dtype):

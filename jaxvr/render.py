@@ -82,8 +82,8 @@ class Phong(eqx.Module):
             if _checks.is_tracer(value):
                 continue
             v = np.asarray(value)
-            if v.shape != () or not np.isfinite(v) or v < 0:
-                raise ValueError(f"Phong {name} must be a finite number >= 0, got {value!r}")
+            if not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ValueError(f"Phong {name} must be finite and >= 0, got {value!r}")
         _checks.count(self.field, "Phong field", minimum=0)
 
 
@@ -911,7 +911,8 @@ def render(
                          "use method='frustum'")
     if lookup not in LOOKUPS:
         raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
-    eps = _checks.real(eps, "eps", lo=0)
+    if not _checks.is_tracer(eps):  # checked, passed on as given (an array stays dynamic)
+        _checks.real(eps, "eps", lo=0)
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
     if volume.dtype not in (jnp.float32, jnp.float64):

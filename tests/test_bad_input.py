@@ -8,6 +8,7 @@ inside NumPy/JAX with a message naming no argument. The match is on the argument
 
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -243,3 +244,31 @@ def test_valid_edge_values_still_pass():
     assert float(lo.raw_chi.max()) == 0.0 and float(hi.raw_chi.min()) == 1.0
     img = render(n_slices=4.0, background=(2.0, 2.0, 2.0))
     assert img.shape == (8, 8, 4) and np.all(np.isfinite(np.asarray(img)))
+    assert jaxvr.Grid.constant((4,), domain=[(0, 1)], color=0.5).shape == (4,)  # grey
+    assert jaxvr.camera_at(CAMS, slice(0, 2)).eye.shape == (2, 3)  # a sub-batch
+    assert jaxvr.Phong(ambient=jnp.array([0.1, 0.2])).ambient.shape == (2,)  # to vmap over
+
+
+def test_traced_arguments_pass_the_checks():
+    """Traced values are not checked (they cannot be) and do not trip the checks: `eps` and a
+    camera index traced by `jit`, and a concrete array `eps` stays a dynamic argument (one
+    compile for two values)."""
+    f = jax.jit(lambda e, i: jaxvr.render(VOL, TF1, jaxvr.camera_at(CAMS, i), eps=e,
+                                          **{**R, "method": "segment"}))
+    img = f(1e-3, 1)
+    assert img.shape == (4, 4, 4) and np.all(np.isfinite(np.asarray(img)))
+    rgb, _ = jax.jit(lambda e: seg(eps=e))(1e-3)
+    assert np.all(np.isfinite(np.asarray(rgb)))
+    compiles = []
+
+    def count(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kw.get("fun_name"))
+
+    seg(eps=jnp.asarray(1e-3, jnp.float32))
+    jax.monitoring.register_event_duration_secs_listener(count)
+    try:
+        seg(eps=jnp.asarray(2e-3, jnp.float32))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(count)
+    assert "_preintegrate" not in compiles, compiles

@@ -96,10 +96,13 @@ class TFTable(eqx.Module):
         if 0 in self.tau.shape:
             raise ValueError(f"tau must have at least one bin per axis, got shape {self.tau.shape}")
         # concrete tables only (inside jit the values are unknown)
-        check_concrete_finite(self.tau, "tau")
+        if not isinstance(self.tau, jax.core.Tracer):
+            tau = np.asarray(self.tau)  # one read of each array
+            if not np.all(np.isfinite(tau)):
+                raise ValueError("tau contains NaN or Inf")
+            if np.any(tau < 0):
+                raise ValueError("tau must be >= 0 everywhere")
         check_concrete_finite(self.tau_c, "tau_c")
-        if not isinstance(self.tau, jax.core.Tracer) and np.any(np.asarray(self.tau) < 0):
-            raise ValueError("tau must be >= 0 everywhere")
 
     @property
     def ndim(self) -> int:

@@ -41,7 +41,8 @@ class Grid(AbstractTF):
         check_parameterization(self.parameterization)
         check_domain(self.domain, self.raw_tau.ndim)
         if 0 in self.raw_tau.shape:
-            raise ValueError(f"a Grid needs at least one bin per axis, got {self.raw_tau.shape}")
+            raise ValueError(f"raw_tau must have at least one bin per axis, got shape "
+                             f"{self.raw_tau.shape}")
         for name, x in (("raw_tau", self.raw_tau), ("raw_color", self.raw_color)):
             # NaN only: bounds() holds infinite raw values
             if not isinstance(x, jax.core.Tracer) and np.any(np.isnan(np.asarray(x))):
@@ -105,8 +106,9 @@ class Grid(AbstractTF):
         dtype = _checks.float_dtype(dtype)
         if np.shape(tau) != ():
             raise ValueError(f"tau must be one number (every bin's), got shape {np.shape(tau)}")
-        if np.shape(color) != (3,):
-            raise ValueError(f"color must be one RGB triple (3,), got shape {np.shape(color)}")
+        if np.shape(color) not in ((), (3,)):
+            raise ValueError(f"color must be one RGB triple (3,) or one grey value, got shape "
+                             f"{np.shape(color)}")
         t = jnp.full(shape, tau, dtype=dtype)
         c = jnp.broadcast_to(jnp.asarray(color, dtype=dtype), (*shape, 3))
         return cls.from_table(t, c, domain=domain, parameterization=parameterization)
