@@ -1,7 +1,7 @@
 # The README's main job: fit a 2-D TF (density x gradient magnitude) on the bundled default
 # scene. Targets are rendered from a known Gaussian-mixture TF; a flat 16 x 16 grid TF is
 # fitted to 4 views with Levenberg-Marquardt (matrix-free CG) and validated on a held-out
-# view. About 2 minutes on 2 cores; prints where the report (index.html) is.
+# view. About 1.5 minutes on 2 cores (83 s measured, README); prints where the report (index.html) is.
 kind: fit
 name: quickstart
 description: fit a 2-D TF on the bundled default scene

@@ -75,6 +75,12 @@ def _render(args) -> int:
 
     import jaxvr
 
+    if args.slices < 2:
+        print(f"error: --slices must be >= 2, got {args.slices}", file=sys.stderr)
+        return 2
+    if (msg := _out_dir(args.out)) is not None:
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
     vol, tf, cam = _scene(args.scene)
     t0 = time.perf_counter()
     img = jaxvr.render(vol, tf, cam, method=args.method, n_slices=args.slices)
@@ -90,22 +96,50 @@ def _render(args) -> int:
     return 0
 
 
+def _out_dir(path: str) -> str | None:
+    """An error message if `path` cannot be the output directory (None if it can), checked
+    before anything runs; the directory itself is created by whoever writes into it."""
+    here = os.path.abspath(path)
+    while not os.path.exists(here):
+        here = os.path.dirname(here)
+    if not os.path.isdir(here):
+        return f"--out {path}: {here} is a file, not a directory"
+    if not os.access(here, os.W_OK | os.X_OK):
+        return f"--out {path}: {here} is not writable"
+    return None
+
+
+def _failed(err: BaseException) -> int:
+    """One line for a run stopped by bad input found while running (the run directory keeps
+    the state and the message; `--resume` continues it)."""
+    print(f"error: {err}", file=sys.stderr)
+    return 1
+
+
 def _run(args) -> int:
     from jaxvr import runner
 
     progress = False if args.no_progress else None
+    was_complete = False
     try:
         if args.resume is not None:
             if args.config is not None or args.set:
                 print("error: --resume RUN_DIR takes no CONFIG and no --set (the run keeps its "
                       "own config.yaml)", file=sys.stderr)
                 return 2
+            try:
+                was_complete = runner.read_status(args.resume).get("state") == "complete"
+            except (OSError, ValueError):
+                was_complete = False  # resume says what is wrong with the directory
             run_dir = runner.resume(args.resume, progress=progress)
         else:
             if args.config is None:
                 print("error: give CONFIG (a YAML file) or --resume RUN_DIR", file=sys.stderr)
                 return 2
             cfg = runner.load_config(args.config, args.set)
+            if (msg := _out_dir(args.out)) is not None:
+                print(f"error: {msg}", file=sys.stderr)
+                return 2
             print(f"running {cfg.kind} experiment {cfg.run_name!r} under {args.out}/",
                   flush=True)
             run_dir = runner.run(cfg, args.out, resume=not args.new, progress=progress)
@@ -115,6 +149,12 @@ def _run(args) -> int:
     except runner.RunDirError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except ValueError as err:
+        return _failed(err)
+    if was_complete:
+        print(f"{run_dir} was complete already: nothing computed")
+        print(f"report: {os.path.abspath(run_dir / 'index.html')}")
+        return 0
     return _report(run_dir)
 
 
@@ -128,6 +168,9 @@ def _fit(args) -> int:
                     "tf_resolution": args.tf_resolution}}
     try:
         cfg = runner.parse_config(runner.apply_overrides(data, args.set))
+        if (msg := _out_dir(args.out)) is not None:
+            print(f"error: {msg}", file=sys.stderr)
+            return 2
         print(f"fitting ({', '.join(cfg.fit.solvers)}) on {cfg.scene.name} under {args.out}/",
               flush=True)
         run_dir = runner.run(cfg, args.out, resume=not args.new,
@@ -135,6 +178,8 @@ def _fit(args) -> int:
     except (runner.ConfigError, runner.RunDirError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except ValueError as err:
+        return _failed(err)
     return _report(run_dir)
 
 
@@ -195,7 +240,13 @@ def main(argv=None) -> int:
     r.add_argument("--out", default="out")
     r.set_defaults(func=_render)
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        hint = "; `jaxvr run CONFIG` again (or --resume RUN_DIR) continues it" \
+            if args.command in ("run", "fit") else ""
+        print(f"\ninterrupted{hint}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -66,6 +66,15 @@ def test_run_errors_exit_2_with_the_message(tmp_path, capsys):
     assert cli.main(["run", str(tmp_path / "nope.yaml")]) == 2
     assert "cannot read config" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())  # nothing was created
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for argv in (["run", "configs/quickstart.yaml", "--out", str(a_file)],
+                 ["fit", "--out", str(a_file / "sub")], ["render", "--out", str(a_file)]):
+        assert cli.main(argv) == 2, argv
+        assert capsys.readouterr().err == f"error: --out {argv[-1]}: {a_file} is a file, " \
+                                          "not a directory\n"
+    assert cli.main(["render", "--slices", "0"]) == 2
+    assert capsys.readouterr().err == "error: --slices must be >= 2, got 0\n"
 
 
 def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
@@ -74,6 +83,7 @@ def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
     assert cli.main(["run", "--resume", str(d)]) == 0
     out = capsys.readouterr().out
     assert f"report: {d / 'index.html'}" in out
+    assert "was complete already: nothing computed" in out  # not the counts of before
     assert {p: p.stat().st_mtime_ns for p in d.rglob("*")} == before
 
 

@@ -103,6 +103,14 @@ def tree_digest(d: Path) -> dict:
      None),  # invalid YAML: message starts with the key, checked below
     # the top level must be a mapping
     ([1, 2], (), "a config must be a mapping, got [1, 2]"),
+    # a sweep's values are distinct; some method goes with some formula
+    ({"kind": "render", "render": {"n_slices": [4, 8, 4]}}, (),
+     "render.n_slices[2]: expected distinct values, got 4 twice"),
+    ({"kind": "render", "render": {"methods": ["frustum"], "formulas": ["exact"]}}, (),
+     "render.formulas: expected a formula that goes with one of the methods ['frustum'] "
+     "('exact' is segment only, with linear lookups), got ['exact']"),
+    ({"kind": "paper_fig6", "paper_fig6": {"texture_direction": [0, 0, 0]}}, (),
+     "paper_fig6.texture_direction: expected a non-zero direction, got [0.0, 0.0, 0.0]"),
 ])
 def test_config_error_messages(data, overrides, message):
     with pytest.raises(ConfigError) as err:
@@ -118,8 +126,25 @@ def test_config_file_errors(tmp_path):
         runner.load_config(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("kind: render\nscene: [unclosed\n")
-    with pytest.raises(ConfigError, match=r"bad.yaml is not valid YAML"):
+    with pytest.raises(ConfigError, match=r"bad.yaml is not valid YAML at line 3, column 1: "
+                                          r"expected ',' or ']'"):
         runner.load_config(bad)
+    dup = tmp_path / "dup.yaml"  # YAML itself would keep the last one, silently
+    dup.write_text("kind: fit\nkind: render\n")
+    with pytest.raises(ConfigError, match=r"at line 2, column 1: duplicate key 'kind'$"):
+        runner.load_config(dup)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"kind: fit\n\xff\xfe\n")
+    with pytest.raises(ConfigError, match=r"binary.yaml is not a UTF-8 text file"):
+        runner.load_config(binary)
+
+
+def test_a_torn_status_file_in_the_workdir_is_not_resumable(tmp_path):
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "status.json").write_text("{trunc")
+    from jaxvr.runner.rundir import find_resumable
+
+    assert find_resumable(tmp_path, "abc") is None
 
 
 def test_config_is_frozen_typed_and_round_trips(tmp_path):

@@ -8,8 +8,9 @@
 
 Each run writes a new directory (see `jaxvr.runner.rundir` for its layout) with the resolved
 config, the environment, per-unit results, images (EXR + PNG), plots, tables, `metrics.json`
-and `index.html`. Experiment kinds: `render`, `time_vs_error`, `stability`, `gradcheck`, `fit`
-(`jaxvr.runner.kinds`). `docs/runner.md` describes the configs key by key.
+and `index.html`. Experiment kinds: `render`, `time_vs_error`, `stability`, `gradcheck`, `fit`,
+`paper_fig5`, `paper_fig6`, `paper_table1` (`jaxvr.runner.kinds`). `docs/runner.md` describes
+the configs key by key.
 """
 
 from __future__ import annotations
@@ -124,14 +125,15 @@ def _execute(run_dir: Path, cfg: Config, *, progress) -> Path:
             with _precision(cfg):
                 out = kinds.KIND_FUNCTIONS[cfg.kind](ctx, cfg) or {}
         except BaseException as err:
-            status.update(state="failed", failed=_now(), units_computed=ctx.computed,
+            state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
+            status.update(state=state, failed=_now(), units_computed=ctx.computed,
                           units_reused=ctx.reused,
                           error="".join(traceback.format_exception_only(err)).strip())
             write_json(run_dir / "status.json", status)
-            ctx.note(f"run failed: {status['error']}; resume with `jaxvr run --resume "
-                     f"{run_dir}`")
+            ctx.note(f"run {state}: {status['error'] or 'KeyboardInterrupt'}; resume with "
+                     f"`jaxvr run --resume {run_dir}`")
             write_report(ctx, config_yaml=config_yaml, environment=env, status=status,
-                         title=f"{cfg.run_name} ({cfg.kind}): failed", summary={})
+                         title=f"{cfg.run_name} ({cfg.kind}): {state}", summary={})
             raise
         status.update(state="complete", finished=_now(), units_computed=ctx.computed,
                       units_reused=ctx.reused)

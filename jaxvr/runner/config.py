@@ -304,6 +304,9 @@ def _check_paper(cfg) -> None:
         for key, val, n in checks:
             if len(val) != n:
                 raise ConfigError(f"{section}.{key}", f"expected {n} numbers, got {list(val)}")
+            if key.endswith(("_view", "direction", "view")) and not any(val):
+                raise ConfigError(f"{section}.{key}", f"expected a non-zero direction, got "
+                                                      f"{list(val)}")
         if sc is not None:
             if sc.value_bins % 2 != 1:
                 raise ConfigError(f"{section}.scene.value_bins",
@@ -429,7 +432,13 @@ def _value(tp, value, path: str, meta):
         if meta.get("nonempty") and not value:
             raise ConfigError(path, f"expected a non-empty list of {_describe(elem, meta)}, "
                                     "got []")
-        return tuple(_value(elem, v, f"{path}[{i}]", meta) for i, v in enumerate(value))
+        out = tuple(_value(elem, v, f"{path}[{i}]", meta) for i, v in enumerate(value))
+        if meta.get("nonempty") and not dataclasses.is_dataclass(elem):  # a sweep's values
+            for i, v in enumerate(out):
+                if v in out[:i]:
+                    raise ConfigError(f"{path}[{i}]", f"expected distinct values, got {v!r} "
+                                                      f"twice")
+        return out
     if dataclasses.is_dataclass(tp):
         return _dataclass(tp, value, path)
     return _scalar(tp, value, path, meta)
@@ -485,9 +494,35 @@ def parse_config(data: Any) -> Config:
     return cfg
 
 
+def valid_combos(methods, formulas, lookups=("linear",)):
+    """(method, formula, lookup) triples the renderer accepts: `post` has no formula (shown as
+    "-"), `exact` is segment only."""
+    out = []
+    for m in methods:
+        for lk in lookups:
+            if m == "post":
+                out.append((m, "-", lk))
+                continue
+            for f in formulas:
+                if f == "exact" and m != "segment":
+                    continue
+                if f == "exact" and lk == "nearest":
+                    continue
+                out.append((m, f, lk))
+    return list(dict.fromkeys(out))
+
+
 def _check_cross(cfg: Config) -> None:
     """Checks that involve more than one key."""
     _check_paper(cfg)
+    for kind in ("render", "gradcheck", "time_vs_error"):
+        sec = getattr(cfg, kind) if cfg.kind == kind else None
+        if sec is not None and not valid_combos(sec.methods, sec.formulas,
+                                                getattr(sec, "lookups", ("linear",))):
+            raise ConfigError(f"{kind}.formulas", f"expected a formula that goes with one of "
+                                                  f"the methods {list(sec.methods)} ('exact' is "
+                                                  f"segment only, with linear lookups), got "
+                                                  f"{list(sec.formulas)}")
     if cfg.kind == "stability":
         s = cfg.stability
         if s.decade_hi <= s.decade_lo:
@@ -542,17 +577,38 @@ def apply_overrides(data: dict, overrides) -> dict:
     return data
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """`yaml.safe_load` that rejects a key given twice in one mapping (YAML itself lets the
+    last one win, silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_config(path, overrides=()) -> Config:
     """Read a YAML config file, apply `--set`-style `overrides`, check it: a `Config`."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError("", f"cannot read config {path}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError("", f"{path} is not a UTF-8 text file (byte {err.start}: "
+                          f"{err.reason})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as err:
-        raise ConfigError("", f"{path} is not valid YAML: {err}") from None
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        what = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError("", f"{path} is not valid YAML{where}: {what}") from None
     if data is None:
         data = {}
     return parse_config(apply_overrides(data, overrides))

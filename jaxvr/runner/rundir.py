@@ -4,7 +4,8 @@ Layout of one run directory (all paths relative, so the directory can be moved o
 
     config.yaml        the resolved config (every default filled in)
     environment.json   package versions, devices, Python, platform, git commit
-    status.json        state (running / failed / complete), config hash, unit counts, times
+    status.json        state (running / failed / interrupted / complete), config hash, unit
+                       counts, times
     units/<id>.json    one finished work unit's result (written last: its presence = done)
     images/<name>.exr  linear premultiplied RGBA, float32, and .png (sRGB over white)
     arrays/<name>.npy  arrays that later units read back (reference images, ...)
@@ -126,7 +127,10 @@ def find_resumable(workdir, config_hash: str) -> Path | None:
         return None
     found = []
     for d in workdir.iterdir():
-        st = read_status(d) if d.is_dir() else {}
+        try:
+            st = read_status(d) if d.is_dir() else {}
+        except (OSError, ValueError):  # not a run of ours (or a torn file): not resumable
+            continue
         if st.get("config_hash") == config_hash and st.get("state") != "complete":
             found.append((d.stat().st_mtime, d))
     return max(found)[1] if found else None

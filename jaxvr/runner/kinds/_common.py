@@ -8,6 +8,8 @@ import time
 import jax
 import numpy as np
 
+from ..config import valid_combos  # noqa: F401  (the kinds take it from here)
+
 
 def timed(fn, repeats: int):
     """Call `fn()` once (compile + run), then `repeats` times; every result is waited for
@@ -61,19 +63,3 @@ def figure(*, figsize=(6.0, 4.0)):
     return Figure(figsize=figsize, layout="constrained")
 
 
-def valid_combos(methods, formulas, lookups=("linear",)):
-    """(method, formula, lookup) triples the renderer accepts: `post` has no formula (shown as
-    "-"), `exact` is segment only."""
-    out = []
-    for m in methods:
-        for lk in lookups:
-            if m == "post":
-                out.append((m, "-", lk))
-                continue
-            for f in formulas:
-                if f == "exact" and m != "segment":
-                    continue
-                if f == "exact" and lk == "nearest":
-                    continue
-                out.append((m, f, lk))
-    return list(dict.fromkeys(out))
