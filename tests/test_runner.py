@@ -246,7 +246,7 @@ def test_a_killed_run_resumes_without_recomputing(tmp_path, monkeypatch):
         runner.run(cfg, tmp_path, progress=False)
     (d,) = tmp_path.iterdir()
     st = runner.read_status(d)
-    assert st["state"] == "failed" and "simulated kill" in st["error"]
+    assert st["state"] == "interrupted" and "simulated kill" in st["error"]  # Ctrl-C
     assert st["units_computed"] == 3  # reference + 2 variants
     done = sorted(p.name for p in (d / "units").iterdir())
     assert done == ["post.none.linear.s4.json", "post.none.linear.s6.json", "reference.json"]
