@@ -175,12 +175,23 @@ def _fit(args) -> int:
               flush=True)
         run_dir = runner.run(cfg, args.out, resume=not args.new,
                              progress=False if args.no_progress else None)
-    except (runner.ConfigError, runner.RunDirError) as err:
+    except runner.ConfigError as err:
+        flag = _FIT_FLAGS.get(err.path.split("[")[0])
+        print(f"error: {err}" + (f" (from {flag})" if flag else ""), file=sys.stderr)
+        return 2
+    except runner.RunDirError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except ValueError as err:
         return _failed(err)
     return _report(run_dir)
+
+
+# the config keys `jaxvr fit`'s flags set, for its error messages
+_FIT_FLAGS = {"fit.max_steps": "--steps", "fit.n_views": "--views", "fit.method": "--method",
+              "fit.tf_resolution": "--tf-resolution", "scene.size": "--size",
+              "scene.image_size": "--image-size", "scene.name": "--scene", "name": "--name",
+              "fit.solvers": "--solver"}
 
 
 def _report(run_dir) -> int:

@@ -75,6 +75,11 @@ def test_run_errors_exit_2_with_the_message(tmp_path, capsys):
                                           "not a directory\n"
     assert cli.main(["render", "--slices", "0"]) == 2
     assert capsys.readouterr().err == "error: --slices must be >= 2, got 0\n"
+    assert cli.main(["fit", "--steps", "-1", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got -1 " \
+                                      "(from --steps)\n"
+    assert cli.main(["fit", "--solver", "lm", "--solver", "nope", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.rstrip().endswith("(from --solver)")
 
 
 def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
