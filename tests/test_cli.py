@@ -75,11 +75,6 @@ def test_run_errors_exit_2_with_the_message(tmp_path, capsys):
                                           "not a directory\n"
     assert cli.main(["render", "--slices", "0"]) == 2
     assert capsys.readouterr().err == "error: --slices must be >= 2, got 0\n"
-    assert cli.main(["fit", "--steps", "-1", "--out", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got -1 " \
-                                      "(from --steps)\n"
-    assert cli.main(["fit", "--solver", "lm", "--solver", "nope", "--out", str(tmp_path)]) == 2
-    assert capsys.readouterr().err.rstrip().endswith("(from --solver)")
 
 
 def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
@@ -94,9 +89,11 @@ def test_resume_of_a_complete_run_reports_it(quickstart, capsys):
 
 def test_fit_command_is_a_thin_wrapper(tmp_path, capsys):
     assert cli.main(["fit", "--steps", "0", "--out", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got 0\n"
-    assert cli.main(["fit", "--solver", "newton", "--out", str(tmp_path)]) == 2
-    assert "fit.solvers[0]: expected one of 'lm'" in capsys.readouterr().err
+    assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got 0 " \
+                                      "(from --steps)\n"
+    assert cli.main(["fit", "--solver", "lm", "--solver", "newton", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "fit.solvers[1]: expected one of 'lm'" in err and err.endswith("(from --solver)\n")
 
 
 def test_info_lists_versions_and_devices(capsys):
