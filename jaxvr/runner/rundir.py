@@ -163,7 +163,9 @@ class _Lock:
                 except (OSError, ValueError):
                     pid = 0
                 if pid and pid != os.getpid() and _pid_alive(pid):
-                    raise RunDirError(f"{self.path.parent} is in use by process {pid}") from None
+                    raise RunDirError(f"{self.path.parent} is in use by process {pid} (wait "
+                                      "for it, or start a separate run with `jaxvr run "
+                                      "--new`)") from None
                 self.path.unlink(missing_ok=True)
                 continue
             with os.fdopen(fd, "w") as f:
