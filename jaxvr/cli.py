@@ -78,8 +78,7 @@ def _render(args) -> int:
     if args.slices < 2:
         print(f"error: --slices must be >= 2, got {args.slices}", file=sys.stderr)
         return 2
-    if (msg := _out_dir(args.out)) is not None:
-        print(f"error: {msg}", file=sys.stderr)
+    if _refuse_out(args.out):
         return 2
     vol, tf, cam = _scene(args.scene)
     t0 = time.perf_counter()
@@ -96,17 +95,20 @@ def _render(args) -> int:
     return 0
 
 
-def _out_dir(path: str) -> str | None:
-    """An error message if `path` cannot be the output directory (None if it can), checked
+def _refuse_out(path: str) -> bool:
+    """Whether `path` cannot be the output directory (then the error is printed), checked
     before anything runs; the directory itself is created by whoever writes into it."""
     here = os.path.abspath(path)
     while not os.path.exists(here):
         here = os.path.dirname(here)
+    msg = None
     if not os.path.isdir(here):
-        return f"--out {path}: {here} is a file, not a directory"
-    if not os.access(here, os.W_OK | os.X_OK):
-        return f"--out {path}: {here} is not writable"
-    return None
+        msg = f"{here} is a file, not a directory"
+    elif not os.access(here, os.W_OK | os.X_OK):
+        msg = f"{here} is not writable"
+    if msg is not None:
+        print(f"error: --out {path}: {msg}", file=sys.stderr)
+    return msg is not None
 
 
 def _failed(err: BaseException) -> int:
@@ -137,8 +139,7 @@ def _run(args) -> int:
                 print("error: give CONFIG (a YAML file) or --resume RUN_DIR", file=sys.stderr)
                 return 2
             cfg = runner.load_config(args.config, args.set)
-            if (msg := _out_dir(args.out)) is not None:
-                print(f"error: {msg}", file=sys.stderr)
+            if _refuse_out(args.out):
                 return 2
             print(f"running {cfg.kind} experiment {cfg.run_name!r} under {args.out}/",
                   flush=True)
@@ -168,8 +169,7 @@ def _fit(args) -> int:
                     "tf_resolution": args.tf_resolution}}
     try:
         cfg = runner.parse_config(runner.apply_overrides(data, args.set))
-        if (msg := _out_dir(args.out)) is not None:
-            print(f"error: {msg}", file=sys.stderr)
+        if _refuse_out(args.out):
             return 2
         print(f"fitting ({', '.join(cfg.fit.solvers)}) on {cfg.scene.name} under {args.out}/",
               flush=True)

@@ -49,9 +49,10 @@ def _check_formula(formula: str, allowed=FORMULAS):
 def _check_length(d, batch: tuple, name: str = "d"):
     """`d` as an array that broadcasts to the batch shape `batch`; concrete values must be
     finite and >= 0 (a negative length would give a negative opacity)."""
+    v = None  # the concrete values, read once
     if not _checks.is_tracer(d):
         try:
-            np.asarray(d, np.float64)
+            v = np.asarray(d, np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"{name} must be an array of lengths, got {d!r}") from None
     shape = tuple(np.shape(d))
@@ -62,8 +63,7 @@ def _check_length(d, batch: tuple, name: str = "d"):
     if not ok:
         raise ValueError(f"{name} has shape {shape}, which does not broadcast to the batch "
                          f"shape {tuple(batch)}")
-    if not _checks.is_tracer(d):
-        v = np.asarray(d)
+    if v is not None:
         if not np.all(np.isfinite(v)) or np.any(v < 0):
             raise ValueError(f"{name} must be finite and >= 0 (segment lengths)")
     return d

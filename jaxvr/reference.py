@@ -23,7 +23,7 @@ from . import _checks
 from .camera import Camera
 from .integrals import IntegralTable
 from .preintegrate import _exact_segment
-from .render import _as_integral_table, _ray_box, bounding_sphere
+from .render import _as_integral_table, _check_fields, _ray_box, bounding_sphere
 from .tf.surfaceness import Surfaceness
 from .volume import Volume
 
@@ -131,16 +131,7 @@ def render_reference(
         step = float(min(volume.spacing)) / 16
     step = _checks.real(step, "step", lo=0, lo_open=True)
     table0 = _as_integral_table(tf)
-    if table0.ndim != volume.n_fields:
-        raise ValueError(f"tf has {table0.ndim} dimensions but the volume has "
-                         f"{volume.n_fields} fields")
-    if surfaceness is not None:
-        if not isinstance(surfaceness, Surfaceness):
-            raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
-                             f"{type(surfaceness).__name__}")
-        if surfaceness.ndim != volume.n_fields:
-            raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
-                             f"{volume.n_fields}")
+    _check_fields(volume, table0, surfaceness)
     _, radius = bounding_sphere(volume)
     n_steps = max(1, int(math.ceil(2 * radius / step)))
     max_cuts = _max_cuts(volume, table0, step)

@@ -42,6 +42,7 @@ from .integrals import (
 )
 from .preintegrate import (
     DEFAULT_EPS,
+    _check_eps,
     _exact_segment,
     absolute_eps,
     colour_means,
@@ -176,6 +177,22 @@ def _as_integral_table(tf) -> IntegralTable:
         return integral_table(tf)
     raise ValueError(f"tf must be a transfer function, TFTable or IntegralTable, got "
                      f"{type(tf).__name__}")
+
+
+def _check_fields(volume: Volume, table: IntegralTable, surfaceness) -> None:
+    """`ValueError` unless the integral table and `surfaceness` (a `Surfaceness` or None) have
+    as many fields as `volume` (shared by `render` and `render_reference`)."""
+    if table.ndim != volume.n_fields:
+        raise ValueError(f"tf has {table.ndim} dimensions but the volume has "
+                         f"{volume.n_fields} fields")
+    if surfaceness is None:
+        return
+    if not isinstance(surfaceness, Surfaceness):
+        raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
+                         f"{type(surfaceness).__name__}")
+    if surfaceness.ndim != volume.n_fields:
+        raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
+                         f"{volume.n_fields}")
 
 
 def _eye_gradient_frustum(front, back, pixel_front, pixel_back, dz):
@@ -901,9 +918,6 @@ def render(
     if formula != "kraus" and method == "post":
         raise ValueError("method='post' classifies single samples; formula does not apply "
                          "(leave it at 'kraus')")
-    if surfaceness is not None and not isinstance(surfaceness, Surfaceness):
-        raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
-                         f"{type(surfaceness).__name__}")
     if shading is not None and not isinstance(shading, Phong):
         raise ValueError(f"shading must be a jaxvr.Phong or None, got {type(shading).__name__}")
     if (surfaceness is not None or shading is not None) and method != "frustum":
@@ -911,8 +925,7 @@ def render(
                          "use method='frustum'")
     if lookup not in LOOKUPS:
         raise ValueError(f"lookup must be one of {LOOKUPS}, got {lookup!r}")
-    if not _checks.is_tracer(eps):  # checked, passed on as given (an array stays dynamic)
-        _checks.real(eps, "eps", lo=0)
+    _check_eps(eps)
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
     if volume.dtype not in (jnp.float32, jnp.float64):
@@ -921,12 +934,7 @@ def render(
     if not isinstance(camera, Camera):
         raise ValueError(f"camera must be a jaxvr.Camera, got {type(camera).__name__}")
     table = _as_integral_table(tf)
-    if table.ndim != volume.n_fields:
-        raise ValueError(f"tf has {table.ndim} dimensions but the volume has "
-                         f"{volume.n_fields} fields")
-    if surfaceness is not None and surfaceness.ndim != volume.n_fields:
-        raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
-                         f"{volume.n_fields}")
+    _check_fields(volume, table, surfaceness)
     if shading is not None and shading.field >= volume.n_fields:
         raise ValueError(f"shading.field = {shading.field}, but the volume has "
                          f"{volume.n_fields} field(s)")
