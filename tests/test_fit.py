@@ -31,7 +31,7 @@ from jaxvr.fit import (
     load_checkpoint,
     to_bounded,
 )
-from jaxvr.fit._objective import as_regularizers
+from jaxvr.fit._objective import as_regularizers, check_views
 
 from .helpers import assert_close, assert_finite, fd_jvp
 
@@ -226,6 +226,17 @@ def test_bad_targets_raise_clear_errors(problem):
     bad[3, 2, 2, 1] = np.nan
     with pytest.raises(ValueError, match=r"targets: 1 NaN/Inf values in views \[3\]"):
         fit(vol, cams, bad, tf, progress=False)
+    neg = tgt.copy()
+    neg[2, 1, 1, 0] = -0.5
+    with pytest.raises(ValueError, match=r"targets: values down to -0.5 \(view 2,.* >= 0"):
+        fit(vol, cams, neg, tf, progress=False)
+    with pytest.raises(ValueError, match=r"targets: opacity .* reaches 255 \(view 0.*divided by 255"):
+        fit(vol, cams, np.concatenate([tgt[..., :3], np.full_like(tgt[..., 3:], 255.0)], -1), tf,
+            progress=False)
+    noisy = tgt.copy()
+    noisy[..., 3] += 5e-4
+    noisy[0, 0, 0, 0] = -5e-4  # float noise around [0, 1] is no error
+    check_views(cams, noisy)
     with pytest.raises(ValueError, match=r"masks: expected shape \(N, H, W\)"):
         fit(vol, cams, tgt, tf, masks=np.ones((8, 16)), progress=False)
     with pytest.raises(ValueError, match=r"weights: expected shape \(N,\)"):

@@ -212,10 +212,16 @@ def as_batched_camera(cameras, name: str = "cameras") -> Camera:
                      f"list of cameras, got {type(cameras).__name__}")
 
 
+TARGET_SLACK = 1e-3
+"""How far below 0 (any channel) or above 1 (opacity) a target may stray, for resampling and
+float noise; beyond it `check_views` rejects the targets."""
+
+
 def check_views(cameras: Camera, targets: np.ndarray, *, name: str = "targets",
                 camera_name: str = "cameras") -> None:
     """Raise `ValueError` naming the argument if `targets` `(N, H, W, 4)` does not match
-    `cameras` (N views of `image_size` (H, W)) or holds NaN/Inf."""
+    `cameras` (N views of `image_size` (H, W)), holds NaN/Inf, a value below `-TARGET_SLACK`
+    or an opacity above `1 + TARGET_SLACK`."""
     n = int(cameras.eye.shape[0])
     h, w = cameras.image_size
     if targets.ndim != 4 or targets.shape[-1] != 4:
@@ -232,6 +238,16 @@ def check_views(cameras: Camera, targets: np.ndarray, *, name: str = "targets",
         views = sorted({int(i) for i in np.nonzero(bad)[0]})
         raise ValueError(f"{name}: {int(bad.sum())} NaN/Inf values in views {views[:10]} of "
                          f"shape {targets.shape}")
+    lo, alpha_hi = float(targets.min()), float(targets[..., 3].max())
+    if lo < -TARGET_SLACK:
+        v = int(np.unravel_index(np.argmin(targets), targets.shape)[0])
+        raise ValueError(f"{name}: values down to {lo:.4g} (view {v}, shape {targets.shape}); "
+                         f"premultiplied radiance and opacity are >= 0")
+    if alpha_hi > 1 + TARGET_SLACK:
+        v = int(np.unravel_index(np.argmax(targets[..., 3]), targets.shape[:3])[0])
+        hint = ("; 8-bit values not divided by 255?" if alpha_hi > 2 else "")
+        raise ValueError(f"{name}: opacity (channel 3) reaches {alpha_hi:.4g} (view {v}, shape "
+                         f"{targets.shape}); it lies in [0, 1]{hint}")
 
 
 def check_masks(masks, shape: tuple[int, int, int], name: str = "masks") -> np.ndarray:
