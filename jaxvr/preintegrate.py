@@ -133,8 +133,8 @@ def colour_from_means(
 def colour_planes(mt, mk, d, *, formula: str = "kraus", eps_abs=0.0):
     """`colour_from_means` with one array per channel: `mt` `(...)` mean extinction, `mk` a list
     of 3 arrays `(...)` (mean `tau*c`), `d` `(...)`. Returns `((r, g, b), alpha)`, arrays
-    `(...)`. The one place of paper Eq. 4/11 (opacity), Eq. 6 (Engel) and Eq. 8/12 (the robust
-    eps-ratio)."""
+    `(...)`. The one place of paper Eq. 3-4/11 (opacity), Eq. 5-6 (Engel) and Eq. 7-8/12 (the
+    robust eps-ratio); the means stand for Eq. 3, 5 and 7's integrals over the segment."""
     alpha = opacity_from_depth(d * mt)  # Eq. 4 / Eq. 11
     if formula == "engel":
         return tuple(d * k for k in mk), alpha  # Eq. 6

@@ -230,7 +230,7 @@ def test_bad_targets_raise_clear_errors(problem):
     neg[2, 1, 1, 0] = -0.5
     with pytest.raises(ValueError, match=r"targets: values down to -0.5 \(view 2,.* >= 0"):
         fit(vol, cams, neg, tf, progress=False)
-    with pytest.raises(ValueError, match=r"targets: opacity .* reaches 255 \(view 0.*divided by 255"):
+    with pytest.raises(ValueError, match=r"opacity .* reaches 255 \(view 0.*divided by 255"):
         fit(vol, cams, np.concatenate([tgt[..., :3], np.full_like(tgt[..., 3:], 255.0)], -1), tf,
             progress=False)
     noisy = tgt.copy()
