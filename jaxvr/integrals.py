@@ -346,6 +346,11 @@ def box_mean_planes(table: IntegralTable, u1: list, u2: list, *, lookup: str = "
 
 def _box_mean_nearest(table: IntegralTable, ulo: list, uhi: list, min_texel: bool,
                       channels: int = 4):
+    """The box mean read at the nearest table corners (paper §4.1, the GPU path): `ulo`, `uhi`
+    the box's low/high corners in bin units, `F` arrays `(...)`, each rounded to a corner; with
+    `min_texel` the box is widened to at least one texel per axis (the paper's minimum width),
+    else it keeps its true widths, and a zero-width box has mean 0. Returns `channels` arrays
+    `(...)`."""
     f = table.ndim
     lo = [_snap(x, r) for x, r in zip(ulo, table.shape, strict=True)]
     hi = [_snap(x, r) for x, r in zip(uhi, table.shape, strict=True)]

@@ -417,6 +417,11 @@ def _render_single(
     lookup, min_texel, surfaceness, shading, chunk, tile, skip_empty, early_termination,
     band_pixels, empty_tolerance,
 ):
+    """One camera's view-aligned render (paper §4.2-4.3), premultiplied RGBA `(H, W, 4)`: the
+    rays (pixel centres, and for `frustum` the pixel corners `(H + 1, W + 1)`), their slabs
+    between consecutive `depths`, each slice sampled once and kept in the march's buffers (slice
+    buffering), `_classify` per slab (frustum: eye-space gradients from the 8 corner samples),
+    in one piece, in bands of rows, or in tiles through `_scheduled_tiles` when skipping."""
     dt = volume.dtype
     corners = method == "frustum"
     h, w = camera.image_size

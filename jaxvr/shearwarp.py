@@ -173,7 +173,8 @@ def _inside_interval(start, slope, n):
 
 def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, eps, lookup,
                  min_texel, chunk, skip_empty, early_termination):
-    """One orthographic camera looking along principal axis `layout[0]`: RGBA `(H, W, 4)`.
+    """One orthographic camera looking along principal axis `layout[0]` (the shear-warp of
+    Lacroute & Levoy 1994, module docstring): RGBA `(H, W, 4)`.
     `nonempty_k` `(B, 2)`: slice-coordinate ranges of the non-empty bricks along that axis
     (rows of `+inf, -inf` for empty ones).
 

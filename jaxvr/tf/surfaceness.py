@@ -78,7 +78,8 @@ class Surfaceness(eqx.Module):
     def extinction_scale(
         self, s_mid: Float[Array, "*b F"], grad_mag: Float[Array, "*b F"]
     ) -> Float[Array, "*b"]:
-        """The factor on the optical depth, paper Eq. 10, one factor per field multiplied:
+        """The factor on the optical depth, paper Eq. 10 (Eq. 9, scaling by `|grad s|` alone, is
+        its `chi = 1`), one factor per field multiplied:
         `prod_f (1 - chi_f(s_mid_f) * (1 - |grad s_f| / g0_f))`. Always >= 0 for chi in [0, 1]."""
         chi = self.chi(s_mid)
         g0 = jnp.asarray(self.g0, dtype=grad_mag.dtype).reshape((1,) * (grad_mag.ndim - 1) + (-1,))
