@@ -1,4 +1,6 @@
-"""NaN-safe numerical helpers shared by the pre-integration formulas.
+"""NaN-safe numerical helpers shared by the pre-integration formulas, and the selections
+(`select_max`, `select_min`, `select_clip`) that stand for `jnp.maximum`/`minimum`/`clip`
+wherever a value is differentiated.
 
 Every helper here is safe in value *and* in gradient: where a naive expression would produce a
 NaN in a branch that `jnp.where` discards, the input of that branch is first replaced by a
@@ -68,3 +70,26 @@ def _ratio_jvp(primals, tangents):
     d_num, d_den = tangents
     out = ratio(num, den)
     return out, ratio(d_num - out * d_den, den)
+
+
+def select_max(a, b):
+    """`jnp.maximum(a, b)` (broadcast arrays) by a selection, for values that are differentiated.
+
+    `jnp.maximum`, `jnp.minimum` and `jnp.clip` differentiate by comparing an operand for
+    equality with the result; XLA may compute a fused operand twice with different rounding, so
+    that under `jit` neither operand equals the result and the derivative is silently 0 (a
+    jitted camera gradient through the ray-box test came out 4.6x the eager one). A selection's
+    derivative follows the one predicate it was computed from. Ties take `b`."""
+    return jnp.where(a > b, a, b)
+
+
+def select_min(a, b):
+    """`jnp.minimum(a, b)` by a selection (see `select_max`); ties take `b`."""
+    return jnp.where(a < b, a, b)
+
+
+def select_clip(x, lo, hi):
+    """`jnp.clip(x, lo, hi)` by selections (see `select_max`), the same values (`hi` where
+    `lo > hi`); `x`, and its derivative, wherever it lies in `[lo, hi]`, ends included."""
+    inner = jnp.where(x < lo, lo, x)
+    return jnp.where(inner > hi, hi, inner)

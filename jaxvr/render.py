@@ -31,6 +31,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import _checks
+from ._numerics import select_clip, select_max, select_min
 from .camera import Camera, camera_at
 from .integrals import (
     LOOKUPS,
@@ -119,7 +120,7 @@ def slice_depths(
     k = jnp.arange(n, dtype=dt)
     depths = zc - 0.5 * step * (n - 1) + step * k
     if camera.projection == "perspective":
-        depths = jnp.maximum(depths, 1e-4 * radius)
+        depths = select_max(depths, 1e-4 * radius)
     return depths
 
 
@@ -161,12 +162,12 @@ def _ray_box(origin, direction, lo, hi):
         moving = d != 0
         d_safe = jnp.where(moving, d, jnp.ones_like(d))
         t0, t1 = (lo[a] - o) / d_safe, (hi[a] - o) / d_safe
-        near, far = jnp.minimum(t0, t1), jnp.maximum(t0, t1)
+        near, far = select_min(t0, t1), select_max(t0, t1)
         inside = (o >= lo[a]) & (o <= hi[a])
         big = jnp.full_like(o, jnp.inf)
         near = jnp.where(moving, near, jnp.where(inside, -big, big))
         far = jnp.where(moving, far, jnp.where(inside, big, -big))
-        t_in, t_out = jnp.maximum(t_in, near), jnp.minimum(t_out, far)
+        t_in, t_out = select_max(t_in, near), select_min(t_out, far)
     return t_in, t_out
 
 
@@ -467,9 +468,9 @@ def _render_single(
             return volume.sample(t_org + z * t_drc)
 
         def inside_length(z0, z1):
-            a = jnp.clip(z0, t_in_, t_out_)
-            b = jnp.clip(z1, t_in_, t_out_)
-            return jnp.maximum(b - a, 0.0) * t_len
+            a = select_clip(z0, t_in_, t_out_)
+            b = select_clip(z1, t_in_, t_out_)
+            return select_max(b - a, 0.0) * t_len
 
         def pixel_size_at(z):
             p = pixel if camera.projection == "orthographic" else pixel * z
@@ -479,7 +480,7 @@ def _render_single(
             d = inside_length(z0, z1)
             grad = None
             if method == "frustum" and (surfaceness is not None or shading is not None):
-                dz = jnp.broadcast_to(jnp.maximum(z1 - z0, 1e-30 * jnp.ones_like(z1)), size)
+                dz = jnp.broadcast_to(select_max(z1 - z0, 1e-30 * jnp.ones_like(z1)), size)
                 grad = _eye_gradient_frustum(prev, cur, pixel_size_at(z0),
                                              pixel_size_at(z1), dz)
             return _classify(table, prev, cur, d, grad, method=method, formula=formula,
@@ -750,16 +751,13 @@ def _march_chunk(sample, colour, carry, x, *, method, skip_empty, early_terminat
 
 
 def _box_of(samples):
-    """Per-field `(min, max)` of a list of equal-shape sample arrays, by `where` selections.
-    Not `jnp.min`/`jnp.minimum`: their derivatives find the chosen sample by comparing it for
-    equality with the result, and XLA may compute a fused sample twice with different
-    rounding, so that no sample equals the result -- `jnp.min`'s derivative is then 0/0 = NaN
-    (seen with object slicing) and `jnp.minimum`'s silently 0. A selection's derivative follows
-    the one predicate it was computed from."""
+    """Per-field `(min, max)` of a list of equal-shape sample arrays, by selections
+    (`_numerics.select_max`): `jnp.min`'s derivative, which compares each sample with the
+    result, is 0/0 = NaN where XLA recomputes a fused sample with other rounding (seen with
+    object slicing)."""
     lo = hi = samples[0]
     for x in samples[1:]:
-        lo = jnp.where(x < lo, x, lo)
-        hi = jnp.where(x > hi, x, hi)
+        lo, hi = select_min(x, lo), select_max(x, hi)
     return lo, hi
 
 
@@ -852,7 +850,9 @@ def render(
     oversample: int = 1,
 ) -> Float[Array, "*n H W 4"]:
     """Render `volume` through `tf` seen by `camera`: premultiplied linear RGBA `(H, W, 4)`
-    (`(N, H, W, 4)` for a batched camera from `orbit`/`stack_cameras`).
+    (`(N, H, W, 4)` for a batched camera from `orbit`/`stack_cameras`), in the volume's dtype
+    (float32 or float64): the TF's tables are cast to it, and a gradient w.r.t. the TF comes
+    back in the TF's own dtype.
 
     `method`: `"post"`, `"segment"` or `"frustum"` (see the module notes); `formula`: `"kraus"`,
     `"engel"`, or `"exact"` (segment only). Slices: `n_slices`, or `slice_distance` (world units),
@@ -940,6 +940,8 @@ def render(
         raise ValueError(f"camera must be a jaxvr.Camera, got {type(camera).__name__}")
     table = _as_integral_table(tf)
     _check_fields(volume, table, surfaceness)
+    if table.tau_scale.dtype != volume.dtype:  # e.g. a float64 TF (x64) on a float32 volume
+        table = jax.tree_util.tree_map(lambda a: a.astype(volume.dtype), table)
     if shading is not None and shading.field >= volume.n_fields:
         raise ValueError(f"shading.field = {shading.field}, but the volume has "
                          f"{volume.n_fields} field(s)")

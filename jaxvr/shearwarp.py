@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental.layout import Layout, with_layout_constraint
 
+from ._numerics import select_clip, select_max, select_min
 from .camera import Camera
 from .preintegrate import absolute_eps
 from .volume import Volume
@@ -166,8 +167,8 @@ def _inside_interval(start, slope, n):
     k0, k1 = (0 - start) / sl, (n - 1 - start) / sl
     inside = (start >= 0) & (start <= n - 1)
     big = jnp.full_like(start, jnp.inf)
-    lo = jnp.where(moving, jnp.minimum(k0, k1), jnp.where(inside, -big, big))
-    hi = jnp.where(moving, jnp.maximum(k0, k1), jnp.where(inside, big, -big))
+    lo = jnp.where(moving, select_min(k0, k1), jnp.where(inside, -big, big))
+    hi = jnp.where(moving, select_max(k0, k1), jnp.where(inside, big, -big))
     return lo, hi
 
 
@@ -213,18 +214,18 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     wc = w0 + jnp.arange(nv, dtype=dt) / m
     lo_i, hi_i = _inside_interval(uc, s_i, ni)
     lo_j, hi_j = _inside_interval(wc, s_j, nj)
-    ka = jnp.maximum(jnp.maximum(lo_i[:, None], lo_j[None, :]), 0.0)
-    kb = jnp.minimum(jnp.minimum(hi_i[:, None], hi_j[None, :]), nk - 1.0)
+    ka = select_max(select_max(lo_i[:, None], lo_j[None, :]), 0.0)
+    kb = select_min(select_min(hi_i[:, None], hi_j[None, :]), nk - 1.0)
     hit = kb > ka
     ka, kb = jnp.where(hit, ka, 0.0), jnp.where(hit, kb, 0.0)
 
     # slabs [k0, k1] (ascending) per step, sampled at kpos (post: the slab's centre)
     if method == "post":
-        k_lo = jnp.clip(kpos - 0.5 * step, 0, nk - 1)
-        k_hi = jnp.clip(kpos + 0.5 * step, 0, nk - 1)
+        k_lo = select_clip(kpos - 0.5 * step, 0, nk - 1)
+        k_hi = select_clip(kpos + 0.5 * step, 0, nk - 1)
         zs, fronts = kpos, kpos
     else:
-        k_lo, k_hi = jnp.minimum(kpos[:-1], kpos[1:]), jnp.maximum(kpos[:-1], kpos[1:])
+        k_lo, k_hi = select_min(kpos[:-1], kpos[1:]), select_max(kpos[:-1], kpos[1:])
         zs, fronts = kpos[1:], kpos[:-1]
     n_steps = zs.shape[0]
     n_chunks = -(-n_steps // chunk)
@@ -284,7 +285,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
         ka_w, kb_w, hit_w = window(ka), window(kb), window(hit)
 
         def colour(prev, cur, k0, k1):
-            d = jnp.maximum(jnp.minimum(k1, kb_w) - jnp.maximum(k0, ka_w), 0.0) * unit
+            d = select_max(select_min(k1, kb_w) - select_max(k0, ka_w), 0.0) * unit
             return _classify(table, prev, cur, d, None, method=method, formula=formula,
                              eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
                              surfaceness=None, shading=None)

@@ -2,6 +2,7 @@
 
 import sys
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -320,6 +321,61 @@ def test_gradient_wrt_volume_values_is_finite_and_matches_fd():
     _, jvp = jax.jvp(loss, (vol.fields,), (v,))
     fd = fd_jvp(loss, vol.fields, v, rel_step=1e-7)
     assert_close(jvp, fd, rtol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["segment", "frustum"])
+def test_jitted_camera_gradient_matches_fd(method):
+    """`jax.jit(jax.grad)` w.r.t. the eye and the pixel size against central differences: the
+    ray-box test and the slab lengths use selections, not `jnp.maximum`/`clip`, whose jitted
+    derivative went silently to 0 on a recomputed operand (a jitted gradient 4.6x the eager
+    one; segment covers post's single-sample slabs too)."""
+    n = 10
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    density = 0.5 + 0.3 * np.sin(2 * x + 0.3) * np.cos(1.7 * y - 0.2) + 0.1 * z
+    grad_mag = 1.0 + 0.6 * np.cos(1.3 * x + 2 * z) + 0.05 * y
+    vol = jaxvr.Volume([density, grad_mag], spacing=(2 / (n - 1),) * 3, origin=(-1, -1, -1))
+    rng = np.random.default_rng(0)
+    tf = jaxvr.Grid.from_table(jnp.asarray(rng.uniform(0.5, 3, (4, 4))),
+                               jnp.asarray(rng.uniform(0.1, 0.9, (4, 4, 3))),
+                               domain=[(0, 1), (0, 2)])
+    cam = look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(6, 6), width=2.4, dtype=F64)
+    w = jnp.asarray(rng.normal(size=(6, 6, 4)))
+
+    @jax.jit
+    def loss(eye, pixel_size):
+        c = eqx.tree_at(lambda q: (q.eye, q.pixel_size), cam, (eye, pixel_size))
+        return jnp.sum(w * render(vol, tf, c, method=method, n_slices=10))
+
+    g_eye, g_px = jax.jit(jax.grad(loss, argnums=(0, 1)))(cam.eye, cam.pixel_size)
+    h = 1e-6
+    fd_eye = [(loss(cam.eye + h * e, cam.pixel_size) - loss(cam.eye - h * e, cam.pixel_size))
+              / (2 * h) for e in np.eye(3)]
+    fd_px = (loss(cam.eye, cam.pixel_size + h) - loss(cam.eye, cam.pixel_size - h)) / (2 * h)
+    assert float(jnp.max(jnp.abs(g_eye))) > 0.1
+    assert_close(g_eye, jnp.stack(fd_eye), rtol=1e-6, atol=1e-8)
+    assert_close(g_px, fd_px, rtol=1e-6, atol=1e-8)
+
+
+def test_render_runs_in_the_volumes_dtype():
+    """A float64 TF (the default dtype under x64) on a float32 volume renders in float32, as
+    the same TF in float32 does (it failed inside `lax.scan` on mixed carries), and its gradient
+    comes back in float64; a float64 volume renders in float64 whatever the TF's dtype."""
+    fields = datasets.marschner_lobb(8, dtype=jnp.float32).fields
+    vol32 = jaxvr.Volume(fields, spacing=(2 / 7,) * 3, origin=(-1, -1, -1))
+    vol64 = jaxvr.Volume(fields.astype(F64), spacing=vol32.spacing, origin=vol32.origin)
+    tau = np.linspace(0.2, 4, 16)
+    tf64 = jaxvr.Grid.from_table(jnp.asarray(tau, F64), jnp.full((16, 3), 0.5, F64),
+                                 domain=[(0, 1)])
+    tf32 = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32),
+                                 jnp.full((16, 3), 0.5, jnp.float32), domain=[(0, 1)])
+    cam = look_at((2.0, 1.3, 1.1), (0, 0, 0), image_size=(5, 5), width=2.6)
+    for method in ("post", "frustum"):
+        img = render(vol32, tf64, cam, method=method, n_slices=8)
+        assert img.dtype == jnp.float32
+        assert_close(img, render(vol32, tf32, cam, method=method, n_slices=8), atol=1e-6)
+        assert render(vol64, tf32, cam, method=method, n_slices=8).dtype == F64
+    g = jax.grad(lambda t: jnp.sum(render(vol32, t, cam, n_slices=8)))(tf64)
+    assert g.raw_tau.dtype == F64 and float(jnp.max(jnp.abs(g.raw_tau))) > 0
 
 
 def test_vmap_over_cameras_equals_loop():
