@@ -323,12 +323,12 @@ def test_gradient_wrt_volume_values_is_finite_and_matches_fd():
     assert_close(jvp, fd, rtol=1e-4)
 
 
-@pytest.mark.parametrize("method", ["segment", "frustum"])
+@pytest.mark.parametrize("method", ["frustum", pytest.param("segment", marks=pytest.mark.slow)])
 def test_jitted_camera_gradient_matches_fd(method):
     """`jax.jit(jax.grad)` w.r.t. the eye and the pixel size against central differences: the
     ray-box test and the slab lengths use selections, not `jnp.maximum`/`clip`, whose jitted
     derivative went silently to 0 on a recomputed operand (a jitted gradient 4.6x the eager
-    one; segment covers post's single-sample slabs too)."""
+    one). The ray-box test and slab lengths are shared by every view-aligned method."""
     n = 10
     z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
     density = 0.5 + 0.3 * np.sin(2 * x + 0.3) * np.cos(1.7 * y - 0.2) + 0.1 * z
