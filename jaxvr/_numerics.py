@@ -1,6 +1,6 @@
 """NaN-safe numerical helpers shared by the pre-integration formulas, and the selections
-(`select_max`, `select_min`, `select_clip`) that stand for `jnp.maximum`/`minimum`/`clip`
-wherever a value is differentiated.
+(`select_max`, `select_min`, `select_clip`) that stand for `jnp.maximum`/`minimum`/`clip` on the
+camera's path (docs/numerics.md).
 
 Every helper here is safe in value *and* in gradient: where a naive expression would produce a
 NaN in a branch that `jnp.where` discards, the input of that branch is first replaced by a

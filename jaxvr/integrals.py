@@ -31,7 +31,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._numerics import select_clip, select_max, select_min
 from .tf._base import AbstractTF, TFTable
 
 LOOKUPS = ("linear", "nearest")
@@ -225,7 +224,7 @@ def _multilinear(sat: Array, u: Float[Array, "*b F"]) -> Float[Array, "*b C"]:
     i0, t = [], []
     for a in range(f):
         r = sat.shape[a] - 1
-        ua = select_clip(u[..., a], 0, r)
+        ua = jnp.clip(u[..., a], 0, r)
         fl = jnp.clip(jnp.floor(ua), 0, r - 1)
         i0.append(fl.astype(jnp.int32))
         t.append(ua - fl)
@@ -338,8 +337,8 @@ def box_mean_planes(table: IntegralTable, u1: list, u2: list, *, lookup: str = "
     `u1`, `u2` (lists of F arrays `(...)`, in either order per axis) -> `(mean tau, mean tau*c_r,
     mean tau*c_g, mean tau*c_b)`, four arrays `(...)`, or the first `channels` of them (1: the
     extinction alone). The renderer's form (no channel axis)."""
-    ulo = [select_min(a, b) for a, b in zip(u1, u2, strict=True)]
-    uhi = [select_max(a, b) for a, b in zip(u1, u2, strict=True)]
+    ulo = [jnp.minimum(a, b) for a, b in zip(u1, u2, strict=True)]
+    uhi = [jnp.maximum(a, b) for a, b in zip(u1, u2, strict=True)]
     if lookup == "nearest":
         return _box_mean_nearest(table, ulo, uhi, min_texel, channels)
     return _box_mean_linear(table, ulo, uhi, channels)
@@ -360,7 +359,7 @@ def _box_mean_nearest(table: IntegralTable, ulo: list, uhi: list, min_texel: boo
         hi = [jnp.maximum(h, x + 1) for h, x in zip(hi, lo, strict=True)]
         widths = [h - x for h, x in zip(hi, lo, strict=True)]
     else:
-        widths = [select_clip(h, 0, r) - select_clip(x, 0, r)
+        widths = [jnp.clip(h, 0, r) - jnp.clip(x, 0, r)
                   for x, h, r in zip(ulo, uhi, table.shape, strict=True)]
     vol = widths[0]
     for w in widths[1:]:
@@ -462,7 +461,7 @@ def point_value_planes(table: IntegralTable, u: list, *, interpolation: str = "n
     f = table.ndim
     i0, t = [], []
     for a, r in enumerate(table.shape):
-        ua = select_clip(u[a] - 0.5, 0, r - 1)
+        ua = jnp.clip(u[a] - 0.5, 0, r - 1)
         fl = jnp.clip(jnp.floor(ua), 0, max(r - 2, 0))
         i0.append(fl.astype(jnp.int32))
         t.append(ua - fl)

@@ -28,7 +28,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import _checks
-from ._numerics import attenuated_length, opacity_from_depth, ratio, select_max, select_min
+from ._numerics import attenuated_length, opacity_from_depth, ratio
 from .integrals import (
     IntegralTable,
     _as_table,
@@ -268,7 +268,7 @@ def _preintegrate(table, s_front, s_back, d, *, formula, eps, lookup, min_texel,
                   gradient):
     if formula != "exact":
         return _preintegrate_box(
-            table, select_min(s_front, s_back), select_max(s_front, s_back), d,
+            table, jnp.minimum(s_front, s_back), jnp.maximum(s_front, s_back), d,
             formula=formula, eps=eps, lookup=lookup, min_texel=min_texel,
             surfaceness=surfaceness, gradient=gradient,
         )

@@ -20,8 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from ._numerics import select_clip
-
 __all__ = ["Volume"]
 
 _MAX_FIELDS = 3
@@ -154,7 +152,7 @@ def _trilinear(
     nz, ny, nx = fields.shape[1:]
     lower, weights = [], []
     for axis, n in ((0, nx), (1, ny), (2, nz)):
-        u = select_clip((p[..., axis] - origin[axis]) / spacing[axis], 0, n - 1)
+        u = jnp.clip((p[..., axis] - origin[axis]) / spacing[axis], 0, n - 1)
         i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 2)
         lower.append(i0)
         weights.append((u - i0.astype(u.dtype))[..., None])
