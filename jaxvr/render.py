@@ -180,9 +180,9 @@ def _as_integral_table(tf) -> IntegralTable:
                      f"{type(tf).__name__}")
 
 
-def _check_fields(volume: Volume, table: IntegralTable, surfaceness) -> None:
-    """`ValueError` unless the integral table and `surfaceness` (a `Surfaceness` or None) have
-    as many fields as `volume` (shared by `render` and `render_reference`)."""
+def _check_fields(volume: Volume, table: IntegralTable | AbstractTF, surfaceness) -> None:
+    """`ValueError` unless the integral table (or TF) and `surfaceness` (a `Surfaceness` or
+    None) have as many fields as `volume` (shared by `render`, `render_reference` and `fit`)."""
     if table.ndim != volume.n_fields:
         raise ValueError(f"tf has {table.ndim} dimensions but the volume has "
                          f"{volume.n_fields} fields")

@@ -31,7 +31,7 @@ from .. import _checks
 from ..camera import Camera
 from ..integrals import box_mean, integral_table
 from ..preintegrate import DEFAULT_EPS
-from ..render import METHODS, render
+from ..render import METHODS, _check_fields, render
 from ..sharding import device_mesh
 from ..tf._base import AbstractTF, TFTable
 from ..tf.gaussian import GaussianMixture
@@ -465,9 +465,7 @@ def fit(
     if not isinstance(tf, AbstractTF):
         raise ValueError(f"tf must be a jaxvr transfer function (Grid, GaussianMixture, ...), "
                          f"got {type(tf).__name__}")
-    if tf.ndim != volume.n_fields:
-        raise ValueError(f"tf has {tf.ndim} dimensions but the volume has {volume.n_fields} "
-                         f"fields")
+    _check_fields(volume, tf, surfaceness)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if loss not in LOSSES:
