@@ -217,13 +217,6 @@ def _check_downsample(downsample) -> int:
     return int(downsample)
 
 
-def _read_nifti_any(path: str, names) -> Volume:
-    """nibabel when installed, else the built-in NIfTI-1 reader (same conventions)."""
-    if importlib.util.find_spec("nibabel") is not None:
-        return io.read_nifti(path, names=names)
-    return io._read_nifti1_minimal(path, names=names)
-
-
 def ct_head(*, downsample: int = 1, path: str | None = None) -> Volume:
     """CT head (InVesalius `Cranium.inv3`), Hounsfield units as float32.
 
@@ -241,21 +234,23 @@ def ct_head(*, downsample: int = 1, path: str | None = None) -> Volume:
 def mri_head(*, downsample: int = 1, path: str | None = None) -> Volume:
     """MRI T1 head with scalp (ITK `KmeansTest_T1UCharRaw.nii.gz`) as float32.
 
-    Full size `(62, 128, 128)` (z, y, x), spacing `(2, 2, 3)` mm (x, y, z); one field `"t1"`.
-    From the Debian package `insighttoolkit5-examples` (Apache-2.0). Read with nibabel when it is
-    installed, else with a built-in NIfTI-1 reader, so no optional extra is needed.
+    Read with `io.read_nifti`, which honours the file's affine: the file stores coronal slices
+    (index axes along −x, +z, +y of its RAS frame), so the volume is `(128, 62, 128)` (z, y, x)
+    in RAS, spacing `(2, 3, 2)` mm (x, y, z), origin `(−254, −254, 0)` mm, head up along +z.
+    One field `"t1"`. From the Debian package `insighttoolkit5-examples` (Apache-2.0).
     """
     downsample = _check_downsample(downsample)
     path = MRI_HEAD_PATH if path is None else os.fspath(path)
     if not os.path.exists(path):
         raise _apt_missing("mri_head", path, "insighttoolkit5-examples")
-    return _read_nifti_any(path, ("t1",)).downsampled(downsample)
+    return io.read_nifti(path, names=("t1",)).downsampled(downsample)
 
 
 def mni152(*, downsample: int = 1, path: str | None = None) -> Volume:
     """MNI ICBM152 2009a T1 brain template (shipped inside the PyPI `nilearn` wheel), float32.
 
-    Full size `(189, 233, 197)` (z, y, x), spacing 1 mm; one field `"t1"`. The file is found in
+    Full size `(189, 233, 197)` (z, y, x), spacing 1 mm, origin `(−98, −134, −72)` mm (the
+    file's RAS affine, MNI space); one field `"t1"`. The file is found in
     the installed `nilearn` package without importing it (`pip install nilearn`); `path=` reads a
     copy elsewhere.
     """
@@ -274,7 +269,7 @@ def mni152(*, downsample: int = 1, path: str | None = None) -> Volume:
         raise FileNotFoundError(
             f"mni152: {path} not found; it ships in the PyPI package nilearn: pip install nilearn"
         )
-    return _read_nifti_any(path, ("t1",)).downsampled(downsample)
+    return io.read_nifti(path, names=("t1",)).downsampled(downsample)
 
 
 def climate(

@@ -173,6 +173,9 @@ CASES = {
                                                       dtype=np.uint8), "shape"),
     "read_raw fractional offset": (lambda: io.read_raw(__file__, shape=(2, 2, 2), dtype=np.uint8,
                                                        offset=1.5), "offset"),
+    "read_volume oblique unknown": (lambda: io.read_volume(__file__, oblique="rotate"),
+                                    "oblique"),
+    "read_volume unknown extension": (lambda: io.read_volume(__file__), "path"),
 }
 
 
@@ -195,13 +198,8 @@ def test_corrupt_files_raise_value_errors_naming_the_path(tmp_path):
         "read_tiff_stack": lambda p: io.read_tiff_stack(p),
         "read_inv3": lambda p: io.read_inv3(p),
         "read_netcdf": lambda p: io.read_netcdf(p, "t"),
+        "read_nifti": lambda p: io.read_nifti(p),
     }
-    try:
-        import nibabel  # noqa: F401
-
-        readers["read_nifti"] = lambda p: io.read_nifti(p)
-    except ImportError:
-        pass
     for name, read in readers.items():
         with pytest.raises(ValueError, match="junk.bin") as info:
             read(junk)

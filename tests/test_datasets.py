@@ -161,26 +161,26 @@ def test_ct_head_shape_spacing_and_hounsfield_range():
     assert_close(small.spacing, np.asarray(vol.spacing) * 4, rtol=1e-12)
 
 
-def test_mri_head_shape_and_spacing():
+def test_mri_head_shape_spacing_and_orientation():
+    """The file stores coronal slices (affine: i -> -x, j -> +z, k -> +y, RAS); read_nifti
+    honours the affine, so the volume's axes are world x, y, z with the head up along +z."""
     _require(datasets.MRI_HEAD_PATH, "apt-get install insighttoolkit5-examples")
+    import nibabel
+
     vol = datasets.mri_head()
-    assert vol.shape == (62, 128, 128) and vol.dtype == jnp.float32
-    assert vol.spacing == (2.0, 2.0, 3.0)
+    assert vol.shape == (128, 62, 128) and vol.dtype == jnp.float32 and vol.names == ("t1",)
+    assert vol.spacing == (2.0, 3.0, 2.0) and vol.origin == (-254.0, -254.0, 0.0)
     lo, hi = vol.value_range(field=0)
     assert lo >= 0.0 and hi > 100.0
-    assert datasets.mri_head(downsample=2).shape == (31, 64, 64)
-
-
-def test_mri_head_reads_without_nibabel(monkeypatch):
-    _require(datasets.MRI_HEAD_PATH, "apt-get install insighttoolkit5-examples")
-    real_find_spec = importlib.util.find_spec
-
-    def no_nibabel(name, *args):
-        return None if name == "nibabel" else real_find_spec(name, *args)
-
-    monkeypatch.setattr(importlib.util, "find_spec", no_nibabel)
-    vol = datasets.mri_head(downsample=2)
-    assert vol.shape == (31, 64, 64) and vol.spacing == (4.0, 4.0, 6.0)
+    img = nibabel.load(datasets.MRI_HEAD_PATH)
+    raw = np.asarray(img.dataobj)
+    values = np.asarray(vol.fields[0])
+    rng = np.random.default_rng(0)
+    for i, j, k in rng.integers(0, (128, 128, 62), size=(20, 3)):
+        x, y, z = (img.affine @ [i, j, k, 1])[:3]
+        ix, iy, iz = ((np.array([x, y, z]) - vol.origin) / vol.spacing).round().astype(int)
+        assert values[iz, iy, ix] == raw[i, j, k]
+    assert datasets.mri_head(downsample=2).shape == (64, 31, 64)
 
 
 def test_mni152_shape_or_install_message(monkeypatch):
@@ -191,6 +191,7 @@ def test_mni152_shape_or_install_message(monkeypatch):
         pytest.skip("nilearn not installed (pip install nilearn): the template is absent")
     vol = datasets.mni152(downsample=3)
     assert vol.shape == (63, 77, 65) and vol.dtype == jnp.float32
+    assert datasets.mni152().origin == (-98.0, -134.0, -72.0)  # the file's affine (MNI space)
 
 
 def test_mni152_message_when_nilearn_absent(monkeypatch):

@@ -1,11 +1,9 @@
 """Image and volume I/O: bit-exact EXR, sRGB PNG, atomic writes, volume readers."""
 
 import gzip
-import importlib.util
 import io as pyio
 import os
 import plistlib
-import sys
 import tarfile
 
 import imageio.v3 as iio
@@ -312,11 +310,12 @@ def test_inv3_rejects_truncated_matrix(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------
-# NIfTI
+# NIfTI (more in test_volume_files.py: affines, flips, oblique files)
 
 
 def _write_nifti1(path, data_xyz, pixdim, *, slope=0.0, inter=0.0, endian="<"):
-    """A single-file NIfTI-1 written field by field from the specification."""
+    """A single-file NIfTI-1 written field by field from the specification (qform and sform
+    codes 0: the spec's fallback grid `pixdim[1:4]`, zero offset)."""
     codes = {np.dtype("u1"): 2, np.dtype("i2"): 4, np.dtype("f4"): 16, np.dtype("f8"): 64}
     dt = np.dtype(data_xyz.dtype)
     hdr = bytearray(352)
@@ -341,58 +340,42 @@ def _write_nifti1(path, data_xyz, pixdim, *, slope=0.0, inter=0.0, endian="<"):
 
 
 @pytest.mark.parametrize("endian", ["<", ">"])
-def test_minimal_nifti_reader_axis_order_spacing_and_scaling(tmp_path, endian):
+def test_read_nifti_axis_order_spacing_and_scaling_of_a_file_written_by_hand(tmp_path, endian):
     rng = np.random.default_rng(8)
     xyz = rng.integers(0, 255, size=(5, 4, 3)).astype(np.int16)  # (nx, ny, nz)
     path = tmp_path / "a.nii.gz"
     _write_nifti1(path, xyz, (0.5, 2.0, 3.0), endian=endian)
-    vol = io._read_nifti1_minimal(path)
+    vol = io.read_nifti(path)
     assert vol.shape == (3, 4, 5) and vol.spacing == (0.5, 2.0, 3.0) and vol.dtype == np.float32
+    assert vol.origin == (0.0, 0.0, 0.0)
     # voxel (k, j, i) of the volume is voxel (i, j, k) of the file
     np.testing.assert_array_equal(np.asarray(vol.fields[0]), np.transpose(xyz, (2, 1, 0)))
     _write_nifti1(tmp_path / "s.nii", xyz, (1, 1, 1), slope=2.0, inter=-1.0, endian=endian)
-    scaled = io._read_nifti1_minimal(tmp_path / "s.nii")
+    scaled = io.read_nifti(tmp_path / "s.nii")
+    assert scaled.dtype == np.float32
     assert_close(scaled.fields[0], np.transpose(xyz, (2, 1, 0)) * 2.0 - 1.0, atol=0.0)
 
 
-def test_minimal_nifti_reader_rejects_non_nifti(tmp_path):
+def test_read_nifti_rejects_non_nifti(tmp_path):
     path = tmp_path / "x.nii"
     path.write_bytes(b"\0" * 400)
-    with pytest.raises(ValueError, match="path.*NIfTI"):
-        io._read_nifti1_minimal(path)
+    with pytest.raises(ValueError, match="x.nii.*NIfTI"):
+        io.read_nifti(path)
 
 
-def test_read_nifti_without_nibabel_says_how_to_install(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "nibabel", None)  # import nibabel now raises ImportError
-    with pytest.raises(ImportError, match=r"pip install nibabel.*jaxvr\[nifti\]"):
-        io.read_nifti(tmp_path / "a.nii")
-
-
-@pytest.mark.skipif(
-    importlib.util.find_spec("nibabel") is None,
-    reason="nibabel (optional extra) not installed: pip install nibabel / jaxvr[nifti]",
-)
-def test_read_nifti_with_nibabel_agrees_with_the_minimal_reader(tmp_path):
+def test_read_nifti_with_a_diagonal_affine(tmp_path):
     import nibabel
 
     rng = np.random.default_rng(9)
     xyz = rng.uniform(-5, 5, size=(6, 5, 4)).astype(np.float32)
-    img = nibabel.Nifti1Image(xyz, np.diag([0.8, 1.2, 2.5, 1.0]))
-    path = tmp_path / "n.nii.gz"
-    nibabel.save(img, path)
-    a = io.read_nifti(path)
-    b = io._read_nifti1_minimal(path)
-    assert a.shape == b.shape == (4, 5, 6) and a.dtype == np.float32
+    affine = np.diag([0.8, 1.2, 2.5, 1.0])
+    affine[:3, 3] = (-3.0, 4.0, 10.0)
+    nibabel.save(nibabel.Nifti1Image(xyz, affine), tmp_path / "n.nii.gz")
+    a = io.read_nifti(tmp_path / "n.nii.gz")
+    assert a.shape == (4, 5, 6) and a.dtype == np.float32
     assert_close(a.spacing, (0.8, 1.2, 2.5), rtol=1e-6)
-    assert_close(b.spacing, a.spacing, atol=0.0)
-    np.testing.assert_array_equal(np.asarray(a.fields), np.asarray(b.fields))
-    # and on a file written by hand from the specification
-    ints = rng.integers(0, 100, size=(3, 4, 5)).astype(np.int16)
-    _write_nifti1(tmp_path / "h.nii", ints, (1.0, 2.0, 3.0), slope=0.5, inter=1.0)
-    c = io.read_nifti(tmp_path / "h.nii")
-    d = io._read_nifti1_minimal(tmp_path / "h.nii")
-    assert c.dtype == d.dtype == np.float32
-    np.testing.assert_array_equal(np.asarray(c.fields), np.asarray(d.fields))
+    assert_close(a.origin, (-3.0, 4.0, 10.0), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(a.fields[0]), np.transpose(xyz, (2, 1, 0)))
 
 
 def test_readers_return_volumes(tmp_path):
