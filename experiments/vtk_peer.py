@@ -19,7 +19,8 @@ The equivalent of a jaxvr scene (what each step matches):
 - camera: the same eye, view direction and up; orthographic: parallel projection with parallel
   scale `H p / 2`; perspective: vertical view angle `2 atan(H p / 2)`; the window `(W, H)`; the
   clipping range covers the volume's bounding sphere;
-- TF: the table's piecewise-constant bins, clamped outside the domain. Colour `c = tau_c / tau`;
+- TF (`jaxvr.tf.to_vtk_volume_property`, the one place for the rule; docs/tf-format.md): the
+  table's piecewise-constant bins, clamped outside the domain. Colour `c = tau_c / tau`;
   opacity per sample `1 - exp(-tau h)`, with the sample distance `h` = jaxvr's slice distance
   for `n_slices` (`jaxvr.slice_depths`) set as both `SampleDistance` and
   `ScalarOpacityUnitDistance` (so VTK's opacity correction is the identity; both default to 1
@@ -66,9 +67,8 @@ def _vtk() -> dict:
 
     return {"numpy_support": numpy_support, "vtkFloatArray": vtkCommonCore.vtkFloatArray,
             "vtkImageData": vtkCommonDataModel.vtkImageData,
-            "vtkPiecewiseFunction": vtkCommonDataModel.vtkPiecewiseFunction,
             **{k: getattr(vtkRenderingCore, k) for k in (
-                "vtkColorTransferFunction", "vtkRenderer", "vtkRenderWindow", "vtkVolume",
+                "vtkRenderer", "vtkRenderWindow", "vtkVolume",
                 "vtkVolumeProperty")},
             **{k: getattr(vol, k) for k in ("vtkFixedPointVolumeRayCastMapper",
                                             "vtkGPUVolumeRayCastMapper")}}
@@ -93,52 +93,6 @@ def _image_data(V, volume):
             img.GetPointData().AddArray(arr)
     ranges = [(float(f[k].min()), float(f[k].max())) for k in range(f.shape[0])]
     return img, names, ranges
-
-
-def _colour_opacity(table, h):
-    tau = np.asarray(table.tau, np.float64)
-    col = np.where(tau[..., None] > 0, np.asarray(table.tau_c, np.float64)
-                   / np.where(tau > 0, tau, 1.0)[..., None], 0.0)
-    return np.clip(col, 0.0, 1.0), -np.expm1(-tau * h)
-
-
-def _tf_1d(V, prop, table, h):
-    col, op = _colour_opacity(table, h)
-    (lo, hi), = table.domain
-    r = op.shape[0]
-    edges = lo + (hi - lo) * np.arange(r + 1) / r
-    # steps 1/32 of a bin wide: VTK's GPU tables size themselves to the closest nodes
-    delta = (hi - lo) / r / 64
-    otf, ctf = V["vtkPiecewiseFunction"](), V["vtkColorTransferFunction"]()
-    for k in range(r):
-        a, b = edges[k] + (delta if k else 0.0), edges[k + 1] - (delta if k < r - 1 else 0.0)
-        for x in (a, b):
-            otf.AddPoint(float(x), float(op[k]))
-            ctf.AddRGBPoint(float(x), *(float(c) for c in col[k]))
-    otf.ClampingOn()
-    ctf.ClampingOn()
-    prop.SetScalarOpacity(otf)
-    prop.SetColor(ctf)
-
-
-def _tf_2d(V, prop, table, h, ranges):
-    col, op = _colour_opacity(table, h)
-    r = op.shape
-    idx = []
-    for ax in range(2):
-        (lo, hi), (dmin, dmax) = table.domain[ax], ranges[ax]
-        n = r[ax] * max(1, -(-TEXELS_2D // r[ax]))
-        x = dmin + (np.arange(n) + 0.5) / n * (dmax - dmin)  # texel centres, data units
-        idx.append(np.clip(np.floor((x - lo) / (hi - lo) * r[ax]), 0, r[ax] - 1).astype(int))
-    i0, i1 = np.meshgrid(idx[0], idx[1], indexing="ij")  # (n0, n1)
-    rgba = np.concatenate([col[i0, i1], op[i0, i1][..., None]], axis=-1)  # (n0, n1, 4)
-    tf = V["vtkImageData"]()
-    tf.SetDimensions(rgba.shape[0], rgba.shape[1], 1)
-    data = np.ascontiguousarray(rgba.transpose(1, 0, 2).reshape(-1, 4), np.float32)
-    arr = V["numpy_support"].numpy_to_vtk(data, deep=True)
-    tf.GetPointData().SetScalars(arr)
-    prop.SetTransferFunctionMode(1)  # vtkVolumeProperty::TF_2D
-    prop.SetTransferFunction2D(tf)
 
 
 def offscreen_unavailable() -> str | None:
@@ -180,13 +134,11 @@ class VTKPeer:
         prop = V["vtkVolumeProperty"]()
         prop.ShadeOff()
         prop.SetInterpolationTypeToLinear()
-        prop.SetScalarOpacityUnitDistance(h)
         prop.DisableGradientOpacityOn()
-        if table.ndim == 1:
-            _tf_1d(V, prop, table, h)
-        else:
-            prop.IndependentComponentsOn()
-            _tf_2d(V, prop, table, h, ranges)
+        # the TF -> VTK rule lives in jaxvr.tf (docs/tf-format.md): 1-D step functions, 2-D an
+        # RGBA image over the data ranges, opacity per unit distance h = the sample distance
+        jaxvr.tf.to_vtk_volume_property(table, prop, unit_distance=h, ranges=ranges,
+                                        texels=TEXELS_2D)
         mapper = V[self.mapper]()
         mapper.SetInputData(img)
         mapper.AutoAdjustSampleDistancesOff()
