@@ -3,7 +3,7 @@
 The public API is this flat namespace; see the README for a tour.
 """
 
-from . import datasets, io
+from . import datasets, io, views
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 
 # the attribute `jaxvr.fit` is the function; the subpackage's other names import from it
@@ -28,7 +28,16 @@ from .preintegrate import (
 from .reference import render_reference
 from .render import METHODS, Phong, render, slice_depths
 from .sharding import device_mesh, render_sharded
-from .tf import AbstractTF, GaussianMixture, Grid, PiecewiseLinear, Surfaceness, TFTable
+from .tf import (
+    AbstractTF,
+    GaussianMixture,
+    Grid,
+    PiecewiseLinear,
+    Surfaceness,
+    TFTable,
+    load_tf,
+    save_tf,
+)
 from .volume import Volume
 
 __version__ = "0.1.0"
@@ -47,6 +56,9 @@ __all__ = [
     "camera_at",
     "datasets",
     "io",
+    "load_tf",
+    "save_tf",
+    "views",
     "look_at",
     "orbit",
     "point_value",

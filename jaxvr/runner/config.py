@@ -31,10 +31,13 @@ from typing import Any
 
 import yaml
 
+from jaxvr.views import ENCODINGS
+
 __all__ = [
     "KINDS",
     "Config",
     "ConfigError",
+    "DataConfig",
     "FitConfig",
     "GradcheckConfig",
     "PaperCTSceneConfig",
@@ -198,6 +201,44 @@ class FitConfig:
     checkpoint_every: int = _f(5, ge=1)
 
 
+# the fields a `data` section can fit a TF over (`DataConfig.fields`)
+DATA_FIELDS = ("value", "gradient")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Kind `fit` on your own data: a volume file, reference images and their cameras file
+    (instead of `scene`, whose targets are rendered from a known TF). Relative paths are read
+    from the directory `jaxvr` runs in (`jaxvr fit --volume ...` makes them absolute)."""
+
+    volume: str = _f(doc="the volume: a file or a DICOM folder (`jaxvr.io.read_volume`)")
+    cameras: str = _f(doc="cameras file of the training images: VTK/ParaView camera JSON or "
+                          "a transforms.json (`jaxvr.views.read_cameras`)")
+    images: str = _f("", doc="folder the cameras file's image names are relative to (default: "
+                             "the cameras file's folder)")
+    validation_cameras: str = _f("", doc="cameras file of held-out views (images relative to "
+                                         "its own folder); none: no validation")
+    fields: tuple[str, ...] = _f(("value",), choices=DATA_FIELDS, nonempty=True,
+                                 doc="TF axes: value (the file's scalar), gradient (its "
+                                     "gradient magnitude, computed here)")
+    encoding: str = _f("srgb", choices=ENCODINGS,
+                       doc="PNG colour encoding: srgb (jaxvr's and most PNGs) or linear "
+                           "(framebuffer values, as VTK and ParaView screenshots hold them)")
+    background: tuple[float, ...] = _f((), ge=0.0, le=1.0,
+                                       doc="RGB of the images' background in their encoding; "
+                                           "empty: the median colour of the image borders "
+                                           "(used for images without alpha)")
+    downsample: int = _f(1, ge=1, doc="block-mean factor applied to the volume")
+    value_range: tuple[float, ...] = _f((), doc="TF domain of the value axis [lo, hi] in data "
+                                                "units; empty: the volume's min and max")
+    initial_depth: float = _f(1.0, gt=0.0, doc="the flat start's optical depth along the "
+                                                "volume's diagonal")
+    unit_distance: float = _f(0.0, ge=0.0, doc="ParaView/VTK opacity unit distance of the "
+                                                "exported TF (world units); 0: the volume's "
+                                                "smallest spacing. VTK corrects no 2-D TF for "
+                                                "its sample distance: there, give that")
+
+
 # --- kinds paper_fig5, paper_fig6, paper_table1 (the paper's §5; jaxvr.runner.kinds.paper)
 
 PAPER_VOLUMES = ("ear", "head")
@@ -332,9 +373,12 @@ KIND_SECTIONS = {
     "paper_fig6": ("paper_fig6",),
     "paper_table1": ("paper_table1",),
 }
+# sections a kind reads when given, not filled with defaults; `data` replaces `scene`
+OPTIONAL_SECTIONS = {"fit": ("data",)}
+REPLACES = {"data": "scene"}
 _SECTION_TYPES = {"scene": SceneConfig, "render": RenderConfig,
                   "time_vs_error": TimeVsErrorConfig, "stability": StabilityConfig,
-                  "gradcheck": GradcheckConfig, "fit": FitConfig,
+                  "gradcheck": GradcheckConfig, "fit": FitConfig, "data": DataConfig,
                   "paper_fig5": PaperFig5Config, "paper_fig6": PaperFig6Config,
                   "paper_table1": PaperTable1Config}
 
@@ -352,6 +396,7 @@ class Config:
     stability: StabilityConfig | None = None
     gradcheck: GradcheckConfig | None = None
     fit: FitConfig | None = None
+    data: DataConfig | None = None
     paper_fig5: PaperFig5Config | None = None
     paper_fig6: PaperFig6Config | None = None
     paper_table1: PaperTable1Config | None = None
@@ -482,13 +527,20 @@ def parse_config(data: Any) -> Config:
         raise ConfigError("kind", f"missing required key (one of {', '.join(KINDS)})")
     kind = _scalar(str, data["kind"], "kind", {"choices": KINDS})
     wanted = KIND_SECTIONS[kind]
+    optional = OPTIONAL_SECTIONS.get(kind, ())
     for section in _SECTION_TYPES:
-        if section in data and section not in wanted:
-            owner = [k for k, s in KIND_SECTIONS.items() if section in s]
+        if section in data and section not in wanted + optional:
+            owner = [k for k, s in KIND_SECTIONS.items() if section in s] + [
+                k for k, s in OPTIONAL_SECTIONS.items() if section in s]
             raise ConfigError(section, f"section for kind {' or '.join(map(repr, owner))}, "
                                        f"but kind is {kind!r}")
+    for section, replaced in REPLACES.items():
+        if data.get(section) is not None and replaced in data:
+            raise ConfigError(replaced, f"a config with a {section!r} section takes no "
+                                        f"{replaced!r} section (it replaces it)")
     cfg = _dataclass(Config, data, "")
-    fill = {s: getattr(cfg, s) or _SECTION_TYPES[s]() for s in wanted}
+    skip = {REPLACES[s] for s in optional if getattr(cfg, s) is not None}
+    fill = {s: getattr(cfg, s) or _SECTION_TYPES[s]() for s in wanted if s not in skip}
     cfg = dataclasses.replace(cfg, **fill)
     _check_cross(cfg)
     return cfg
@@ -515,6 +567,18 @@ def valid_combos(methods, formulas, lookups=("linear",)):
 def _check_cross(cfg: Config) -> None:
     """Checks that involve more than one key."""
     _check_paper(cfg)
+    d = cfg.data
+    if d is not None:
+        if len(d.background) not in (0, 3):
+            raise ConfigError("data.background", f"expected 3 numbers in [0, 1] (RGB) or [] "
+                                                 f"(the image borders), got {list(d.background)}")
+        if len(d.value_range) not in (0, 2) or (
+                len(d.value_range) == 2 and not d.value_range[1] > d.value_range[0]):
+            raise ConfigError("data.value_range", f"expected [lo, hi] with hi > lo, or [] (the "
+                                                  f"volume's range), got {list(d.value_range)}")
+        if len(set(d.fields)) != len(d.fields) or d.fields[0] != "value":
+            raise ConfigError("data.fields", f"expected value first, each field once (e.g. "
+                                             f"[value, gradient]), got {list(d.fields)}")
     for kind in ("render", "gradcheck", "time_vs_error"):
         sec = getattr(cfg, kind) if cfg.kind == kind else None
         if sec is not None and not valid_combos(sec.methods, sec.formulas,

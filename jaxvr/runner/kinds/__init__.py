@@ -24,7 +24,10 @@ def _gradcheck(ctx, cfg):
 
 
 def _fit(ctx, cfg):
-    from .fit import run
+    if cfg.data is not None:  # your own volume and images
+        from .fit_data import run
+    else:
+        from .fit import run
     return run(ctx, cfg)
 
 
