@@ -49,7 +49,7 @@ def test_quickstart_runs_end_to_end(quickstart):
     metrics = runner.read_json(d / "metrics.json")
     (table,) = [t for t in metrics["tables"] if t["name"] == "fit"]
     (row,) = table["rows"]
-    assert row[0] == "lm" and row[2] == 2  # solver, steps
+    assert row[0] == "lm" and row[3] == 2  # solver, steps
     assert (d / "arrays" / "fit.lm.ckpt.npz").is_file()
 
 

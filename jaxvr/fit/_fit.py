@@ -564,7 +564,8 @@ def fit(
                             f"{ck['meta'].get('solver')!r} differs, so the solver state was "
                             f"re-initialised)")
 
-    status, message = "max_steps", f"reached max_steps={max_steps}"
+    status, message = "max_steps", (f"stopped after the step budget (max_steps={max_steps}) "
+                                     "before the solver's convergence test was met")
     ckpt_path = os.fspath(checkpoint) if checkpoint is not None else None
     written = None
 

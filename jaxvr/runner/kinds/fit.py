@@ -100,7 +100,7 @@ def run(ctx, cfg):
     rows = []
     for res in results:
         m, t, e = res["metrics"], res["timings"], res["tf_error"] or {}
-        rows.append([res["solver"], res["status"], res["steps"], res["loss"],
+        rows.append([res["solver"], res["status"], res["message"], res["steps"], res["loss"],
                      m.get("train_psnr"), m.get("val_psnr"), m.get("val_ssim"),
                      e.get("tau_rmse_occupied", e.get("tau_rmse")), t["compile"],
                      t["run"], t["per_step"]])
@@ -108,7 +108,8 @@ def run(ctx, cfg):
         "fit", f"Fitting a {r}x{r} grid TF to {fc.n_views} views of the {scene.label} "
         f"({sc.image_size}² px, {fc.method}, {fc.n_slices} slices), {fc.validation_views} "
         "held out",
-        ["solver", "status", "steps", "final loss", "train PSNR", "val PSNR", "val SSIM",
+        ["solver", "status", "what happened", "steps", "final loss", "train PSNR", "val PSNR",
+         "val SSIM",
          "TF tau RMSE (occupied, / max tau)", "compile (s)", "run (s)", "s/step"], rows,
         fmt={"train PSNR": ".2f", "val PSNR": ".2f", "val SSIM": ".4f", "compile (s)": ".1f",
              "run (s)": ".1f", "s/step": ".3f"},

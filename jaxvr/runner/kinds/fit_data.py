@@ -84,7 +84,8 @@ def export_tf(tf, directory: Path, stem: str, *, field_names, unit_distance, ran
     tf.save(out[0], field_names=field_names)
     if tf.ndim == 1:
         out.append(directory / f"{stem}.paraview.json")
-        tfs.export_paraview(tf, out[-1], unit_distance=unit_distance, name=stem)
+        tfs.export_paraview(tf, out[-1], unit_distance=unit_distance, name=stem,
+                            field_names=field_names)
     elif tf.ndim == 2 and importlib.util.find_spec("vtk") is not None:
         out.append(directory / f"{stem}.tf2d.vti")
         tfs.export_vtk_tf2d(tf, out[-1], unit_distance=unit_distance, ranges=ranges,
@@ -115,10 +116,11 @@ def _error_map(img, tgt, background, has_alpha) -> np.ndarray:
     return np.stack([g, g, g, np.ones_like(g)], -1).astype(np.float32)
 
 
-def plot_tf(fig, tf, *, field_names, unit_distance, tau_max=None, title=""):
+def plot_tf(fig, tf, *, field_names, tau_max=None, title=""):
     """Draw `tf` in data units on `fig`: 1-D: extinction per bin as bars in the bin colours;
-    2-D: its colour where opaque (opacity over `unit_distance`) and its extinction with a
-    colour bar. Returns the largest extinction drawn."""
+    2-D: its colour (blended over white by extinction / `tau_max`, so it shows where the TF
+    is dense) and its extinction with a colour bar. `tau_max` (default: the TF's largest
+    extinction) fixes the scale, so two TFs drawn with one value compare. Returns it."""
     table = tf.table()
     tau = np.asarray(table.tau, np.float64)
     col = np.where(tau[..., None] > 0, np.asarray(table.tau_c, np.float64)
@@ -140,14 +142,13 @@ def plot_tf(fig, tf, *, field_names, unit_distance, tau_max=None, title=""):
     (x0, x1), (y0, y1) = table.domain[:2]
     if tf.ndim == 3:  # show the mean over the third axis
         tau, col = tau.mean(-1), col.mean(-2)
-    alpha = -np.expm1(-tau * unit_distance)
+    alpha = np.clip(tau / vmax, 0.0, 1.0)  # weight by extinction: where the colour shows
     over_white = col * alpha[..., None] + (1 - alpha[..., None])
     axes = fig.subplots(1, 2)
     ext = (x0, x1, y0, y1)
     axes[0].imshow(np.transpose(over_white, (1, 0, 2)), origin="lower", aspect="auto",
                    extent=ext)
-    axes[0].set_title(f"{title} colour (opacity over {unit_distance:.3g} units, on white)",
-                      fontsize=8)
+    axes[0].set_title(f"{title} colour, over white by τ / {vmax:.3g}", fontsize=8)
     im = axes[1].imshow(tau.T, origin="lower", aspect="auto", extent=ext, vmin=0, vmax=vmax,
                         cmap="magma")
     axes[1].set_title(f"{title} extinction τ (per world unit)", fontsize=8)
@@ -267,11 +268,11 @@ def run(ctx, cfg):
     s = best["solver"]
     fig = figure(figsize=(9.0, 3.4) if vol.n_fields > 1 else (6.0, 3.4))
     vmax = plot_tf(fig, jaxvr.load_tf(ctx.dir / "tf.json"), field_names=names,
-                   unit_distance=unit, title=f"fitted ({s})")
+                   title=f"fitted ({s})")
     ctx.save_plot("tf", fig, title=f"The fitted TF ({s}) in data units",
                   caption=f"exported for ParaView/VTK with opacity unit distance {unit:.4g}")
     fig = figure(figsize=(9.0, 3.4) if vol.n_fields > 1 else (6.0, 3.4))
-    plot_tf(fig, tf0, field_names=names, unit_distance=unit, tau_max=vmax, title="start")
+    plot_tf(fig, tf0, field_names=names, tau_max=vmax, title="start")
     ctx.save_plot("tf_start", fig, title="The flat start", caption="same extinction scale as "
                   "the fitted TF")
 
