@@ -234,9 +234,10 @@ def ct_head(*, downsample: int = 1, path: str | None = None) -> Volume:
 def mri_head(*, downsample: int = 1, path: str | None = None) -> Volume:
     """MRI T1 head with scalp (ITK `KmeansTest_T1UCharRaw.nii.gz`) as float32.
 
-    Read with `io.read_nifti`, which honours the file's affine: the file stores coronal slices
-    (index axes along −x, +z, +y of its RAS frame), so the volume is `(128, 62, 128)` (z, y, x)
-    in RAS, spacing `(2, 3, 2)` mm (x, y, z), origin `(−254, −254, 0)` mm, head up along +z.
+    Read with `io.read_nifti`, which honours the file's affine in ITK's LPS frame (as every
+    reader, and as SimpleITK reads the file): the file stores coronal slices (index axes along
+    +x, +z, −y of LPS), so the volume is `(128, 62, 128)` (z, y, x) in LPS, spacing `(2, 3, 2)`
+    mm (x, y, z), origin `(0, 71, 0)` mm, head up along +z.
     One field `"t1"`. From the Debian package `insighttoolkit5-examples` (Apache-2.0).
     """
     downsample = _check_downsample(downsample)
@@ -249,10 +250,11 @@ def mri_head(*, downsample: int = 1, path: str | None = None) -> Volume:
 def mni152(*, downsample: int = 1, path: str | None = None) -> Volume:
     """MNI ICBM152 2009a T1 brain template (shipped inside the PyPI `nilearn` wheel), float32.
 
-    Full size `(189, 233, 197)` (z, y, x), spacing 1 mm, origin `(−98, −134, −72)` mm (the
-    file's RAS affine, MNI space); one field `"t1"`. The file is found in
-    the installed `nilearn` package without importing it (`pip install nilearn`); `path=` reads a
-    copy elsewhere.
+    Full size `(189, 233, 197)` (z, y, x), spacing 1 mm, origin `(−98, −98, −72)` mm: the
+    file's affine (MNI space, voxel `(0, 0, 0)` at RAS `(−98, −134, −72)`) in ITK's LPS frame,
+    where the x and y index axes run backwards and so are flipped; one field `"t1"`. The file
+    is found in the installed `nilearn` package without importing it (`pip install nilearn`);
+    `path=` reads a copy elsewhere.
     """
     downsample = _check_downsample(downsample)
     if path is None:

@@ -3,7 +3,8 @@
 Images (DESIGN §1): linear-light, premultiplied RGBA, `(H, W, 4)`. `write_exr`/`read_exr` keep
 them bit-exact as 32-bit float OpenEXR; `write_png` composites over a background, sRGB-encodes and
 quantises to 8 bits for viewing. Every write is atomic: the file is written under a temporary name
-in the target directory and moved into place with `os.replace`, so a reader never sees half a file.
+in the target directory and moved into place with `os.replace` (`jaxvr._files.atomic_write`), so
+a reader never sees half a file.
 
 Volume readers return a `jaxvr.Volume` with arrays `(nz, ny, nx)` (x fastest in memory), integer
 data converted to float32 and floating data kept in its dtype. `read_volume` is the one entry
@@ -14,22 +15,18 @@ returns (`read_exr`, `read_png`) are NumPy arrays: they are file contents, not c
 
 from __future__ import annotations
 
-import functools
-import importlib
-import inspect
 import math
 import os
 import plistlib
 import re
 import tarfile
-import traceback
-import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from jaxvr import _checks
+from jaxvr._files import atomic_write, file_errors, import_extra
 from jaxvr.volume import Volume
 
 __all__ = [
@@ -52,51 +49,6 @@ PathLike = str | os.PathLike
 
 # --------------------------------------------------------------------------------------------
 # helpers
-
-
-_PASS_THROUGH = (FileNotFoundError, IsADirectoryError, PermissionError, ImportError)
-_JAXVR_DIR = os.path.dirname(os.path.abspath(__file__))
-
-
-def _file_errors(kind: str):
-    """Decorate a reader: what its libraries raise on a file that is not a readable `kind`
-    (a corrupt or foreign file) becomes a `ValueError` naming the path; missing files,
-    permissions and the reader's own `ValueError`s pass unchanged."""
-    def wrap(read):
-        arg = next(iter(inspect.signature(read).parameters))
-
-        @functools.wraps(read)
-        def reader(path, *args, **kwargs):
-            try:
-                return read(path, *args, **kwargs)
-            except _PASS_THROUGH:
-                raise
-            except Exception as err:
-                tb = traceback.extract_tb(err.__traceback__)
-                if isinstance(err, ValueError) and os.path.dirname(
-                        os.path.abspath(tb[-1].filename)) == _JAXVR_DIR:
-                    raise  # ours, naming the argument already
-                where = os.fspath(path) if isinstance(path, (str, os.PathLike)) else "the files"
-                raise ValueError(f"{arg}: {where} is not a readable {kind} "
-                                 f"({type(err).__name__}: {err})") from err
-        return reader
-    return wrap
-
-
-def _atomic_write(path: PathLike, write: Callable[[str], None]) -> None:
-    """Call `write(tmp)` on a temporary name next to `path`, then move it onto `path`."""
-    path = os.fspath(path)
-    directory, base = os.path.split(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise FileNotFoundError(f"path: the directory {directory} of {path} does not exist")
-    tmp = os.path.join(directory, f".{base}.{uuid.uuid4().hex}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _check_rgba(rgba, name: str = "rgba") -> np.ndarray:
@@ -147,10 +99,10 @@ def write_exr(path: PathLike, rgba) -> None:
         with OpenEXR.File(header, channels) as f:
             f.write(tmp)
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
-@_file_errors('OpenEXR image')
+@file_errors('OpenEXR image')
 def read_exr(path: PathLike) -> np.ndarray:
     """Read an OpenEXR image as float32 RGBA `(H, W, 4)` (NumPy).
 
@@ -202,10 +154,10 @@ def write_png(path: PathLike, rgba, *, background: Sequence[float] = (0.0, 0.0, 
         raise ValueError(f"rgba contains {int(np.sum(~np.isfinite(arr)))} non-finite values")
     rgb = arr[..., :3] + (1.0 - arr[..., 3:4]) * bg
     out = np.round(255.0 * srgb_encode(rgb)).astype(np.uint8)
-    _atomic_write(path, lambda tmp: iio.imwrite(tmp, out, extension=".png"))
+    atomic_write(path, lambda tmp: iio.imwrite(tmp, out, extension=".png"))
 
 
-@_file_errors('PNG image')
+@file_errors('PNG image')
 def read_png(path: PathLike) -> np.ndarray:
     """Read a PNG as stored: `uint8` `(H, W, C)` (C = 3 or 4; greyscale gives `(H, W, 1)`)."""
     import imageio.v3 as iio
@@ -222,7 +174,7 @@ def read_png(path: PathLike) -> np.ndarray:
 # volumes
 
 
-@_file_errors('.npy array')
+@file_errors('.npy array')
 def read_npy(
     path: PathLike,
     *,
@@ -281,7 +233,7 @@ def read_raw(
     return Volume(_volume_array(arr, "path"), spacing=spacing, origin=origin, names=names)
 
 
-@_file_errors('TIFF volume')
+@file_errors('TIFF volume')
 def read_tiff_stack(
     path_or_paths: PathLike | Sequence[PathLike],
     *,
@@ -323,7 +275,7 @@ def read_tiff_stack(
     return Volume(_volume_array(arr, "path_or_paths"), spacing=spacing, origin=origin, names=names)
 
 
-@_file_errors('InVesalius 3 project')
+@file_errors('InVesalius 3 project')
 def read_inv3(path: PathLike, *, names: Sequence[str] | None = None) -> Volume:
     """Read an InVesalius 3 project (`.inv3`, a gzip tar) as a one-field `Volume`.
 
@@ -359,7 +311,7 @@ def read_inv3(path: PathLike, *, names: Sequence[str] | None = None) -> Volume:
     return Volume(_volume_array(arr, "path"), spacing=spacing, names=names)
 
 
-@_file_errors('netCDF-3 file')
+@file_errors('netCDF-3 file')
 def read_netcdf(
     path: PathLike,
     variable: str,
@@ -422,6 +374,10 @@ def read_netcdf(
 # the one place for this rule); an oblique file is an error unless `oblique="nearest"`.
 
 _OBLIQUE_MODES = ("error", "nearest")
+# The one world frame of every reader is ITK's physical frame, LPS (+x left, +y posterior,
+# +z superior); a file stored in RAS (NIfTI, NRRD's right-anterior-superior) is converted by
+# negating x and y, as ITK reads it.
+_RAS_TO_LPS = (-1.0, -1.0, 1.0)
 # Index axes within this angle of a world axis count as aligned with it: 0.01° moves a voxel
 # 512 mm from the origin by 0.09 mm, and it passes the rounding of DICOM's decimal strings and
 # NIfTI's float32 quaternions.
@@ -531,27 +487,7 @@ def _oriented_volume(
                   origin=tuple(new_origin), names=names)
 
 
-_EXTRAS = {  # module: (what pip installs it, jaxvr's extra, the format it reads)
-    "pydicom": ("pydicom", "dicom", "DICOM"),
-    "nrrd": ("pynrrd", "nrrd", "NRRD"),
-    "SimpleITK": ("SimpleITK", "itk", "MetaImage"),
-    "vtkmodules": ("vtk", "vtk", "VTK image data"),
-}
-
-
-def _import_extra(module: str, submodule: str | None = None):
-    """Import an optional reader library; an `ImportError` names the extra that installs it."""
-    pip_name, extra, fmt = _EXTRAS[module]
-    try:
-        return importlib.import_module(submodule or module)
-    except ImportError as e:
-        raise ImportError(
-            f"read_volume needs {pip_name} for {fmt}: pip install 'jaxvr[{extra}]' "
-            f"(or pip install {pip_name})"
-        ) from e
-
-
-@_file_errors('NIfTI image')
+@file_errors('NIfTI image')
 def read_nifti(
     path: PathLike,
     *,
@@ -560,11 +496,14 @@ def read_nifti(
 ) -> Volume:
     """Read a NIfTI-1/2 file (`.nii`, `.nii.gz`) with nibabel as a `Volume` `(nz, ny, nx)`.
 
-    The file's affine (its sform if `sform_code > 0`, else its qform if `qform_code > 0`, else
-    the spec's fallback `diag(pixdim[1:4])` with zero offset) maps voxel indices to its RAS world
-    frame, and the `Volume` places every voxel there: index axes along world axes are
-    transposed and flipped so that the Volume's x, y, z are world x, y, z with positive spacing
-    (see `read_volume`; `oblique` as there). A 4-D file must have one time point. Scaled data
+    The file's affine (its sform if `sform_code > 0`, else its qform if `qform_code > 0`) maps
+    voxel indices to its RAS world frame; like every reader (see `read_volume`) this one places
+    voxels in ITK's LPS frame, so the affine's x and y rows are negated first, as SimpleITK/ITK
+    read NIfTI (a volume saved as `.nii` and as `.mha` reads back at the same positions). A
+    file with neither (both codes 0) has no world frame: its grid `pixdim[1:4]` runs along +x,
+    +y, +z from the origin 0, again as ITK reads it. Index axes along world axes are then
+    transposed and flipped so that the Volume's x, y, z are world (LPS) x, y, z with positive
+    spacing (`oblique` as in `read_volume`). A 4-D file must have one time point. Scaled data
     (`scl_slope`) and integers become float32.
     """
     import nibabel
@@ -578,12 +517,13 @@ def read_nifti(
     affine, code = img.get_sform(coded=True)
     if not code:
         affine, code = img.get_qform(coded=True)
-    if not code:
+    if code:  # the affine's top 3x4 in LPS: its x and y rows negated
+        lps = np.asarray(_RAS_TO_LPS)[:, None] * np.asarray(affine, dtype=np.float64)[:3]
+    else:  # no world frame: the index grid, along +x, +y, +z from 0 (as ITK reads it)
         zooms = [float(z) for z in img.header.get_zooms()[:3]]
-        affine = np.diag([*zooms, 1.0])
-    affine = np.asarray(affine, dtype=np.float64)
-    spacing, direction = _steps_to_spacing(affine[:3, :3], path)
-    return _oriented_volume(np.transpose(data, (2, 1, 0)), spacing, affine[:3, 3], direction,
+        lps = np.hstack([np.diag(zooms), np.zeros((3, 1))])
+    spacing, direction = _steps_to_spacing(lps[:, :3], path)
+    return _oriented_volume(np.transpose(data, (2, 1, 0)), spacing, lps[:, 3], direction,
                             path=path, oblique=oblique, names=names)
 
 
@@ -625,10 +565,10 @@ def _dicom_floats(ds, keyword: str, n: int, file: Path) -> np.ndarray:
     return np.asarray([float(v) for v in value], dtype=np.float64)
 
 
-@_file_errors('DICOM series')
+@file_errors('DICOM series')
 def _read_dicom_series(path: PathLike, *, names, oblique) -> Volume:
     """A folder holding one DICOM series of single-frame slices, as a `Volume`."""
-    pydicom = _import_extra("pydicom")
+    pydicom = import_extra("pydicom", purpose="read_volume reads DICOM")
     folder = Path(path)
     files = _dicom_files(folder)
     slices = []
@@ -727,10 +667,10 @@ def _read_dicom_series(path: PathLike, *, names, oblique) -> Volume:
                             path=path, oblique=oblique, names=names)
 
 
-@_file_errors('DICOM file')
+@file_errors('DICOM file')
 def _read_dicom_file(path: PathLike, *, names, oblique) -> Volume:
     """One DICOM file: a single-frame slice is 2-D, so this says to read its folder."""
-    pydicom = _import_extra("pydicom")
+    pydicom = import_extra("pydicom", purpose="read_volume reads DICOM")
     ds = pydicom.dcmread(os.fspath(path), stop_before_pixels=True)
     frames = int(ds.get("NumberOfFrames", 1) or 1)
     if frames > 1:
@@ -744,17 +684,17 @@ def _read_dicom_file(path: PathLike, *, names, oblique) -> Volume:
 
 # NRRD spaces whose axes differ from LPS by a sign: read into LPS, as ITK and DICOM store.
 _NRRD_TO_LPS = {
-    "right-anterior-superior": (-1.0, -1.0, 1.0),
-    "ras": (-1.0, -1.0, 1.0),
+    "right-anterior-superior": _RAS_TO_LPS,
+    "ras": _RAS_TO_LPS,
     "left-anterior-superior": (1.0, -1.0, 1.0),
     "las": (1.0, -1.0, 1.0),
 }
 
 
-@_file_errors('NRRD file')
+@file_errors('NRRD file')
 def _read_nrrd(path: PathLike, *, names, oblique) -> Volume:
     """A `.nrrd` or `.nhdr` (+ detached data) file with pynrrd, as a `Volume`."""
-    nrrd = _import_extra("nrrd")
+    nrrd = import_extra("nrrd", purpose="read_volume reads NRRD")
     data, header = nrrd.read(os.fspath(path), index_order="C")  # (k, j, i)
     kinds = [str(k).lower() for k in header.get("kinds", ["domain"] * data.ndim)]
     extra = [k for k in kinds if k not in ("domain", "space")]
@@ -776,10 +716,10 @@ def _read_nrrd(path: PathLike, *, names, oblique) -> Volume:
                             oblique=oblique, names=names)
 
 
-@_file_errors('MetaImage file')
+@file_errors('MetaImage file')
 def _read_metaimage(path: PathLike, *, names, oblique) -> Volume:
     """A `.mha` or `.mhd` (+ raw/zraw) MetaImage with SimpleITK, as a `Volume`."""
-    sitk = _import_extra("SimpleITK")
+    sitk = import_extra("SimpleITK", purpose="read_volume reads MetaImage")
     img = sitk.ReadImage(os.fspath(path), imageIO="MetaImageIO")
     if img.GetNumberOfComponentsPerPixel() != 1:
         raise ValueError(f"path: {path} has {img.GetNumberOfComponentsPerPixel()} components "
@@ -811,10 +751,13 @@ def _vtk_dataset_type(path: str) -> str:
     return ""
 
 
-@_file_errors('VTK image')
+_VTK_PURPOSE = "read_volume reads VTK image data"
+
+
+@file_errors('VTK image')
 def _read_vtk(path: PathLike, *, names, oblique) -> Volume:
     """A VTK image: `.vti` (XML ImageData) or legacy `.vtk` STRUCTURED_POINTS, as a `Volume`."""
-    _import_extra("vtkmodules")
+    import_extra("vtkmodules", purpose=_VTK_PURPOSE)
     path_s = os.fspath(path)
     kind = _vtk_dataset_type(path_s)
     xml = path_s.lower().endswith(".vti")
@@ -823,10 +766,12 @@ def _read_vtk(path: PathLike, *, names, oblique) -> Volume:
         raise ValueError(f"path: {path} holds VTK {kind or 'data of no stated type'}; "
                          f"read_volume reads {wanted} (a regular grid)")
     if xml:
-        reader = _import_extra("vtkmodules", "vtkmodules.vtkIOXML").vtkXMLImageDataReader()
+        vtk_io = import_extra("vtkmodules.vtkIOXML", purpose=_VTK_PURPOSE)
+        reader = vtk_io.vtkXMLImageDataReader()
     else:
-        reader = _import_extra("vtkmodules", "vtkmodules.vtkIOLegacy").vtkStructuredPointsReader()
-    numpy_support = _import_extra("vtkmodules", "vtkmodules.util.numpy_support")
+        vtk_io = import_extra("vtkmodules.vtkIOLegacy", purpose=_VTK_PURPOSE)
+        reader = vtk_io.vtkStructuredPointsReader()
+    numpy_support = import_extra("vtkmodules.util.numpy_support", purpose=_VTK_PURPOSE)
     reader.SetFileName(path_s)
     reader.Update()
     img = reader.GetOutput()
@@ -903,9 +848,12 @@ def read_volume(
     `ImportError` naming it; a corrupt file raises `ValueError` naming the path.
 
     Geometry: every voxel lands at its world position in the file's own physical frame as
-    stored: DICOM patient coordinates (LPS), ITK/MetaImage (LPS), NRRD (LPS; a file in an RAS
-    or LAS `space` is converted to LPS, as ITK reads it), NIfTI its affine's RAS frame (sform,
-    else qform), VTK the frame its origin, spacing and direction matrix (VTK >= 9) are in. A
+    stored, in one world frame for all formats, ITK's physical (LPS) frame: DICOM patient
+    coordinates (LPS), ITK/MetaImage (LPS), NRRD (LPS; a file in an RAS or LAS `space` is
+    converted to LPS, as ITK reads it), NIfTI (its affine's RAS frame, sform else qform,
+    converted to LPS by negating x and y, as ITK reads it), VTK the frame its origin, spacing
+    and direction matrix (VTK >= 9) are in. A volume saved by ITK in any of these formats
+    reads back at the same positions. A
     `Volume` has no rotation, so index axes that run along world axes (a signed permutation of
     them, to 0.01°) are transposed and flipped: Volume x, y, z are world x, y, z, spacing is
     positive, and `origin` is the world position of voxel `(0, 0, 0)`. An oblique file raises a

@@ -67,8 +67,9 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from jaxvr import _checks
+from jaxvr._files import file_errors, write_json
 from jaxvr.camera import Camera, stack_cameras
-from jaxvr.io import _atomic_write, _file_errors, read_exr, read_png
+from jaxvr.io import read_exr, read_png
 from jaxvr.volume import Volume
 
 __all__ = [
@@ -211,15 +212,6 @@ def _names(image_names, n: int) -> list[str]:
     return names
 
 
-def _write_json(path: PathLike, data) -> None:
-    text = json.dumps(data, indent=2) + "\n"
-
-    def write(tmp):
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-    _atomic_write(path, write)
-
-
 # --------------------------------------------------------------------------------------------
 # VTK / ParaView cameras
 
@@ -277,7 +269,7 @@ def _parse_vtk(data, path, dtype):
     return cams, names
 
 
-@_file_errors("VTK camera file")
+@file_errors("VTK camera file")
 def read_vtk_cameras(path: PathLike, *, dtype=jnp.float32) -> tuple[Camera, list[str | None]]:
     """Read a VTK/ParaView camera JSON file (module notes): a batched `Camera` `(N, ...)` and
     the N image names as written (relative to the file's directory; `None` for an entry
@@ -342,7 +334,7 @@ def write_vtk_cameras(path: PathLike, cameras: Camera, image_names, *,
             entry.update(parallel_projection=False,
                          view_angle=math.degrees(2.0 * math.atan(0.5 * h * p)))
         out.append(entry)
-    _write_json(path, {"cameras": out})
+    write_json(path, {"cameras": out})
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,7 +468,7 @@ def _parse_transforms(data, path: str, image_size, images_dir: Path, dtype, firs
     return cams, names
 
 
-@_file_errors("transforms.json camera file")
+@file_errors("transforms.json camera file")
 def read_transforms_json(path: PathLike, *, image_size=None,
                          dtype=jnp.float32) -> tuple[Camera, list[str]]:
     """Read a NeRF/instant-ngp `transforms.json` (module notes): a batched perspective
@@ -512,7 +504,7 @@ def write_transforms_json(path: PathLike, cameras: Camera, image_names) -> None:
         m = np.eye(4)
         m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = c["right"], c["up"], -c["forward"], c["eye"]
         frames.append({"file_path": name, "transform_matrix": m.tolist()})
-    _write_json(path, {
+    write_json(path, {
         "camera_angle_x": 2.0 * math.atan(0.5 * w * p),
         "camera_angle_y": 2.0 * math.atan(0.5 * h * p),
         "fl_x": 1.0 / p, "fl_y": 1.0 / p, "cx": w / 2, "cy": h / 2, "w": int(w), "h": int(h),
@@ -524,7 +516,7 @@ def _detect(data) -> str:
     return "transforms" if isinstance(data, dict) and "frames" in data else "vtk"
 
 
-@_file_errors("camera file")
+@file_errors("camera file")
 def read_cameras(path: PathLike, *, image_size=None,
                  dtype=jnp.float32) -> tuple[Camera, list[str | None], str]:
     """Read a camera file of either convention: `(cameras (N, ...), image names, format)`,
@@ -558,25 +550,48 @@ def _png_header(path: Path) -> tuple[int, int, int, int, int]:
 _PNG_CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type -> channels (16-bit: no palette)
 
 
+def _png_chunks(raw: bytes):
+    """`(type, data)` of each chunk of the PNG file contents `raw`, up to `IEND`."""
+    pos = 8
+    while pos + 8 <= len(raw):
+        n, kind = struct.unpack(">I4s", raw[pos:pos + 8])
+        if kind == b"IEND":
+            return
+        yield kind, raw[pos + 8:pos + 8 + n]
+        pos += 12 + n
+
+
+def _png_transparency(path: Path) -> bytes | None:
+    """The data of a PNG's `tRNS` chunk (palette alphas or a grey/RGB colour key), or None.
+    It precedes the image data, so only the file's head is read."""
+    with open(path, "rb") as f:
+        head = b""
+        while b"IDAT" not in head:
+            block = f.read(1 << 16)
+            if not block:
+                break
+            head += block
+    for kind, data in _png_chunks(head):
+        if kind == b"tRNS":
+            return data
+        if kind == b"IDAT":
+            break
+    return None
+
+
 def _read_png16(path: Path) -> np.ndarray:
     """A 16-bit PNG as `uint16` `(H, W, C)` (Pillow reduces 16-bit colour PNGs to 8 bits).
-    Non-interlaced only; a `tRNS` colour key is not applied."""
+    Non-interlaced only. A `tRNS` colour key (grey or RGB) becomes an alpha channel: 0 on the
+    pixels of that colour, 65535 elsewhere (C = 2 or 4)."""
     w, h, depth, ctype, interlace = _png_header(path)
     if ctype not in _PNG_CHANNELS or depth != 16:
         raise ValueError(f"{path}: unsupported 16-bit PNG colour type {ctype}")
     if interlace:
         raise ValueError(f"{path}: interlaced 16-bit PNGs are not supported; save it without "
                          "interlacing")
-    raw = path.read_bytes()
-    pos, idat = 8, []
-    while pos + 8 <= len(raw):
-        n, kind = struct.unpack(">I4s", raw[pos:pos + 8])
-        if kind == b"IDAT":
-            idat.append(raw[pos + 8:pos + 8 + n])
-        elif kind == b"IEND":
-            break
-        pos += 12 + n
-    data = zlib.decompress(b"".join(idat))
+    chunks = list(_png_chunks(path.read_bytes()))
+    data = zlib.decompress(b"".join(d for kind, d in chunks if kind == b"IDAT"))
+    key = next((d for kind, d in chunks if kind == b"tRNS"), None)
     bpp = 2 * _PNG_CHANNELS[ctype]
     stride = w * bpp
     if len(data) < h * (stride + 1):
@@ -610,7 +625,12 @@ def _read_png16(path: Path) -> np.ndarray:
             raise ValueError(f"{path}: bad PNG filter type {ftype} in row {r}")
         out[r] = cur
         prev = out[r]
-    return out.view(">u2").reshape(h, w, bpp // 2).astype(np.uint16)
+    img = out.view(">u2").reshape(h, w, bpp // 2).astype(np.uint16)
+    if key is not None and ctype in (0, 2):
+        colour = np.frombuffer(key, ">u2", bpp // 2).astype(np.uint16)
+        alpha = np.where(np.all(img == colour, axis=-1, keepdims=True), 0, 65535)
+        img = np.concatenate([img, alpha.astype(np.uint16)], axis=-1)
+    return img
 
 
 def _exr_has_alpha(path: Path) -> bool:
@@ -620,7 +640,7 @@ def _exr_has_alpha(path: Path) -> bool:
         return "A" in f.channels()
 
 
-@_file_errors("image")
+@file_errors("image")
 def _read_one(path: Path, encoding: str) -> tuple[np.ndarray, bool]:
     """One image file as premultiplied linear RGBA float32 `(H, W, 4)` and whether it had
     alpha."""
@@ -631,7 +651,14 @@ def _read_one(path: Path, encoding: str) -> tuple[np.ndarray, bool]:
         raise ValueError(f"{path}: unsupported image type {suffix!r} (need one of "
                          f"{IMAGE_EXTENSIONS})")
     depth = _png_header(path)[2]
-    img = _read_png16(path) if depth == 16 else np.asarray(read_png(path))
+    if depth == 16:
+        img = _read_png16(path)
+    elif _png_transparency(path) is not None:  # palette alphas or a colour key: as RGBA
+        import imageio.v3 as iio
+
+        img = np.asarray(iio.imread(path, extension=".png", mode="RGBA"))
+    else:
+        img = np.asarray(read_png(path))
     scale = 65535.0 if img.dtype == np.uint16 else 255.0
     v = img.astype(np.float64) / scale
     c = v.shape[-1]
@@ -646,8 +673,9 @@ def _read_one(path: Path, encoding: str) -> tuple[np.ndarray, bool]:
 def read_images(paths: Sequence[PathLike], *,
                 encoding: str = "srgb") -> tuple[np.ndarray, np.ndarray]:
     """Read N images (PNG or EXR) of one size: premultiplied linear RGBA float32
-    `(N, H, W, 4)` and `has_alpha` bool `(N,)` (PNG with an alpha channel, EXR with `A`;
-    images without alpha get alpha 1).
+    `(N, H, W, 4)` and `has_alpha` bool `(N,)` (PNG with an alpha channel or a `tRNS`
+    transparency chunk, palette alphas or a colour key; EXR with `A`; images without alpha get
+    alpha 1).
 
     `encoding` (one of `ENCODINGS`) says how a PNG's colour values relate to light: `"srgb"`
     (decoded with `srgb_decode`) or `"linear"` (taken as stored); PNG alpha is straight and is

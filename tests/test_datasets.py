@@ -162,24 +162,26 @@ def test_ct_head_shape_spacing_and_hounsfield_range():
 
 
 def test_mri_head_shape_spacing_and_orientation():
-    """The file stores coronal slices (affine: i -> -x, j -> +z, k -> +y, RAS); read_nifti
-    honours the affine, so the volume's axes are world x, y, z with the head up along +z."""
+    """The file stores coronal slices (affine: i -> -x, j -> +z, k -> +y, RAS; in ITK's LPS
+    frame i -> +x, j -> +z, k -> -y); read_nifti places them in LPS as SimpleITK does, so the
+    volume's axes are world (LPS) x, y, z with the head up along +z."""
     _require(datasets.MRI_HEAD_PATH, "apt-get install insighttoolkit5-examples")
-    import nibabel
+    import SimpleITK as sitk
 
     vol = datasets.mri_head()
     assert vol.shape == (128, 62, 128) and vol.dtype == jnp.float32 and vol.names == ("t1",)
-    assert vol.spacing == (2.0, 3.0, 2.0) and vol.origin == (-254.0, -254.0, 0.0)
+    # LPS: y = 254 - 3 k runs backwards, so the origin is k = 61's y, 254 - 183
+    assert vol.spacing == (2.0, 3.0, 2.0) and vol.origin == (0.0, 71.0, 0.0)
     lo, hi = vol.value_range(field=0)
     assert lo >= 0.0 and hi > 100.0
-    img = nibabel.load(datasets.MRI_HEAD_PATH)
-    raw = np.asarray(img.dataobj)
+    img = sitk.ReadImage(datasets.MRI_HEAD_PATH)  # the independent reference: ITK's reader
+    raw = sitk.GetArrayFromImage(img)  # (k, j, i)
     values = np.asarray(vol.fields[0])
     rng = np.random.default_rng(0)
     for i, j, k in rng.integers(0, (128, 128, 62), size=(20, 3)):
-        x, y, z = (img.affine @ [i, j, k, 1])[:3]
-        ix, iy, iz = ((np.array([x, y, z]) - vol.origin) / vol.spacing).round().astype(int)
-        assert values[iz, iy, ix] == raw[i, j, k]
+        point = img.TransformIndexToPhysicalPoint((int(i), int(j), int(k)))
+        ix, iy, iz = ((np.array(point) - vol.origin) / vol.spacing).round().astype(int)
+        assert values[iz, iy, ix] == raw[k, j, i]
     assert datasets.mri_head(downsample=2).shape == (64, 31, 64)
 
 
@@ -191,7 +193,9 @@ def test_mni152_shape_or_install_message(monkeypatch):
         pytest.skip("nilearn not installed (pip install nilearn): the template is absent")
     vol = datasets.mni152(downsample=3)
     assert vol.shape == (63, 77, 65) and vol.dtype == jnp.float32
-    assert datasets.mni152().origin == (-98.0, -134.0, -72.0)  # the file's affine (MNI space)
+    # the file's affine (MNI space, voxel 0 at RAS (-98, -134, -72)) in LPS: x and y flipped,
+    # the origin at the far corner in i and j (LPS x = 98 - i, y = 134 - j)
+    assert datasets.mni152().origin == (-98.0, -98.0, -72.0)
 
 
 def test_mni152_message_when_nilearn_absent(monkeypatch):

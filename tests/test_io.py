@@ -14,6 +14,7 @@ import tifffile
 from scipy.io import netcdf_file
 
 from jaxvr import io
+from jaxvr._files import atomic_write, file_errors
 from jaxvr.volume import Volume
 
 from .helpers import assert_close
@@ -87,9 +88,26 @@ def test_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
         raise RuntimeError("disk full")
 
     with pytest.raises(RuntimeError, match="disk full"):
-        io._atomic_write(path, failing)
+        atomic_write(path, failing)
     assert path.read_bytes() == b"old"
     assert sorted(os.listdir(tmp_path)) == ["out.bin"]
+
+
+def test_file_errors_pass_jaxvr_value_errors_from_any_module_and_wrap_foreign_ones():
+    from jaxvr.tf import Grid, vtk_tf2d_image
+
+    @file_errors("thing")
+    def ours(path):  # raised in jaxvr/tf/_files.py, a subpackage: passes unchanged
+        vtk_tf2d_image(Grid.constant((3,), domain=[(0, 1)]), unit_distance=1.0)
+
+    @file_errors("thing")
+    def foreign(path):
+        return int("not a number")
+
+    with pytest.raises(ValueError, match="^vtk_tf2d_image takes 2-D TFs"):
+        ours("a.bin")
+    with pytest.raises(ValueError, match=r"^path: b.bin is not a readable thing \(ValueError"):
+        foreign("b.bin")
 
 
 @pytest.mark.parametrize(
@@ -347,7 +365,11 @@ def test_read_nifti_axis_order_spacing_and_scaling_of_a_file_written_by_hand(tmp
     _write_nifti1(path, xyz, (0.5, 2.0, 3.0), endian=endian)
     vol = io.read_nifti(path)
     assert vol.shape == (3, 4, 5) and vol.spacing == (0.5, 2.0, 3.0) and vol.dtype == np.float32
-    assert vol.origin == (0.0, 0.0, 0.0)
+    assert vol.origin == (0.0, 0.0, 0.0)  # no sform/qform: the index grid, as ITK reads it
+    import SimpleITK as sitk
+
+    itk = sitk.ReadImage(str(path))
+    assert itk.GetOrigin() == vol.origin and itk.GetDirection() == (1, 0, 0, 0, 1, 0, 0, 0, 1)
     # voxel (k, j, i) of the volume is voxel (i, j, k) of the file
     np.testing.assert_array_equal(np.asarray(vol.fields[0]), np.transpose(xyz, (2, 1, 0)))
     _write_nifti1(tmp_path / "s.nii", xyz, (1, 1, 1), slope=2.0, inter=-1.0, endian=endian)
@@ -374,8 +396,15 @@ def test_read_nifti_with_a_diagonal_affine(tmp_path):
     a = io.read_nifti(tmp_path / "n.nii.gz")
     assert a.shape == (4, 5, 6) and a.dtype == np.float32
     assert_close(a.spacing, (0.8, 1.2, 2.5), rtol=1e-6)
-    assert_close(a.origin, (-3.0, 4.0, 10.0), rtol=1e-6)
-    np.testing.assert_array_equal(np.asarray(a.fields[0]), np.transpose(xyz, (2, 1, 0)))
+    # in LPS (x and y negated, as ITK reads NIfTI) i and j run backwards: flipped, and the
+    # origin is voxel (5, 4, 0)'s position (3 - 0.8 * 5, -4 - 1.2 * 4, 10)
+    assert_close(a.origin, (-1.0, -8.8, 10.0), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(a.fields[0]),
+                                  np.transpose(xyz, (2, 1, 0))[:, ::-1, ::-1])
+    import SimpleITK as sitk
+
+    itk = sitk.ReadImage(str(tmp_path / "n.nii.gz"))
+    assert_close(itk.TransformIndexToPhysicalPoint((5, 4, 0)), a.origin, rtol=1e-6)
 
 
 def test_readers_return_volumes(tmp_path):

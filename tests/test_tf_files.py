@@ -468,3 +468,20 @@ def test_tf2d_image_layout_and_bad_input():
         vtk_tf2d_image(tf, unit_distance=1.0, ranges=[(0.0, 1.0)])
     with pytest.raises(ValueError, match="unit_distance"):
         vtk_tf2d_image(tf, unit_distance=0.0)
+
+
+def test_missing_vtk_names_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    for mod in [m for m in sys.modules if m == "vtkmodules" or m.startswith("vtkmodules.")]:
+        monkeypatch.delitem(sys.modules, mod)
+    monkeypatch.setitem(sys.modules, "vtkmodules", None)  # `import vtkmodules...` now fails
+    tf2 = Grid.constant((3, 3), domain=[(0, 1), (0, 1)])
+    with pytest.raises(ImportError, match=r"export_vtk_tf2d.*pip install 'jaxvr\[vtk\]'"):
+        export_vtk_tf2d(tf2, tmp_path / "t.vti", unit_distance=1.0, texels=6)
+    assert not (tmp_path / "t.vti").exists()
+    lab = tmp_path / "lab.json"
+    lab.write_text(json.dumps([{"Name": "c", "ColorSpace": "Lab", "RGBPoints":
+                                [0, 1, 1, 1, 1, 0, 0, 0], "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}]))
+    with pytest.raises(ImportError, match=r"ColorSpace 'Lab'.*pip install 'jaxvr\[vtk\]'"):
+        import_paraview(lab, unit_distance=1.0, resolution=4)

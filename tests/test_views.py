@@ -34,9 +34,10 @@ def _srgb_to_linear(c):
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def _png16(path, a):
+def _png16(path, a, trns=None):
     """Write `a` uint16 `(H, W, C)` as a 16-bit PNG, row r filtered with filter type r % 5 (so
-    the reader's unfiltering of all five types is exercised). Pillow cannot write these."""
+    the reader's unfiltering of all five types is exercised), with a `tRNS` chunk holding the
+    bytes `trns` if given. Pillow cannot write these."""
     h, w, c = a.shape
     bpp = 2 * c
     raw = np.ascontiguousarray(a, ">u2").view(np.uint8).reshape(h, w * bpp).astype(np.int64)
@@ -69,6 +70,7 @@ def _png16(path, a):
     with open(path, "wb") as f:
         f.write(b"\x89PNG\r\n\x1a\n"
                 + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, ctype, 0, 0, 0))
+                + (chunk(b"tRNS", trns) if trns is not None else b"")
                 + chunk(b"IDAT", zlib.compress(b"".join(rows)))
                 + chunk(b"IEND", b""))
 
@@ -456,6 +458,55 @@ def test_png16_grey_matches_pillow(tmp_path):
     a = np.random.default_rng(3).integers(0, 65536, size=(6, 11, 1)).astype(np.uint16)
     _png16(tmp_path / "g.png", a)
     np.testing.assert_array_equal(iio.imread(tmp_path / "g.png"), a[..., 0])
+
+
+def test_palette_png_with_transparency_has_alpha(tmp_path):
+    # a palette PNG whose alphas live in a tRNS chunk (as Pillow, GIMP and pngquant write them)
+    from PIL import Image
+
+    palette = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]], np.uint8)
+    alphas = np.array([0, 64, 255, 128], np.uint8)
+    index = np.random.default_rng(5).integers(0, 4, size=(5, 6)).astype(np.uint8)
+    img = Image.fromarray(index, mode="P")
+    img.putpalette(palette.ravel().tolist())
+    img.save(tmp_path / "p.png", transparency=alphas.tobytes())
+    assert _png_chunk_types(tmp_path / "p.png")[:3] == [b"IHDR", b"PLTE", b"tRNS"]
+    out, has_alpha = views.read_images([tmp_path / "p.png"], encoding="linear")
+    assert has_alpha.tolist() == [True]
+    a = alphas[index][..., None] / 255.0
+    np.testing.assert_allclose(out[0, ..., 3:], a, atol=1e-7)
+    np.testing.assert_allclose(out[0, ..., :3], palette[index] / 255.0 * a, atol=2e-7)
+    cams = {"cameras": [_vtk_entry("p.png", size=(6, 5))]}
+    v = views.load_views(_dump(tmp_path / "c.json", cams))
+    assert v.has_alpha and v.loss == "l2"
+
+
+def test_colour_key_pngs_have_alpha(tmp_path):
+    from PIL import Image
+
+    rgb = np.random.default_rng(6).integers(0, 3, size=(4, 5, 3)).astype(np.uint8) * 100
+    rgb[0, 0] = (100, 0, 200)
+    Image.fromarray(rgb).save(tmp_path / "k8.png", transparency=(100, 0, 200))
+    keyed = np.all(rgb == (100, 0, 200), axis=-1)[..., None]
+    out, has_alpha = views.read_images([tmp_path / "k8.png"], encoding="linear")
+    assert has_alpha.tolist() == [True]
+    np.testing.assert_array_equal(out[0, ..., 3:], np.where(keyed, 0.0, 1.0))
+    np.testing.assert_allclose(out[0, ..., :3], np.where(keyed, 0.0, rgb / 255.0), atol=2e-7)
+    # 16-bit grey with a grey colour key (own decoder)
+    g = np.random.default_rng(7).integers(0, 3, size=(4, 5, 1)).astype(np.uint16) * 30000
+    _png16(tmp_path / "k16.png", g, trns=struct.pack(">H", 30000))
+    out, has_alpha = views.read_images([tmp_path / "k16.png"], encoding="linear")
+    assert has_alpha.tolist() == [True]
+    np.testing.assert_array_equal(out[0, ..., 3:], np.where(g == 30000, 0.0, 1.0))
+
+
+def _png_chunk_types(path):
+    raw, pos, kinds = path.read_bytes(), 8, []
+    while pos + 8 <= len(raw):
+        n, kind = struct.unpack(">I4s", raw[pos:pos + 8])
+        kinds.append(kind)
+        pos += 12 + n
+    return kinds
 
 
 def test_srgb_decode_inverts_write_png(tmp_path):

@@ -2,7 +2,7 @@
 
 Every format is read from files a package ships and from files written here with the format's
 own library; each voxel's value is checked at the world position an independent reader gives it
-(SimpleITK's `TransformIndexToPhysicalPoint`, VTK's, nibabel's affine, the DICOM formula
+(SimpleITK's `TransformIndexToPhysicalPoint`, VTK's, the DICOM formula
 `IPP + c·Δc·row + r·Δr·col`), which checks values, spacing, origin and orientation at once.
 """
 
@@ -302,28 +302,25 @@ def test_legacy_vtk_structured_points(tmp_path):
 # NIfTI (nibabel)
 
 
-def test_shipped_nifti_honours_its_affine():
+def test_shipped_nifti_reads_as_itk_does():
+    # placed in LPS, ITK's frame: every voxel where SimpleITK reading the same file puts it
     path = _itk_data("KmeansTest_T1UCharRaw.nii.gz")
     vol = read_volume(path, names=("t1",))
-    img = nibabel.load(path)
     assert vol.shape == (128, 62, 128) and vol.spacing == (2.0, 3.0, 2.0)  # coronal slices
-    raw = np.asarray(img.dataobj)
-    ijk = np.random.default_rng(6).integers(0, raw.shape, size=(200, 3))
-    points = nibabel.affines.apply_affine(img.affine, ijk)
-    np.testing.assert_array_equal(_values_at(vol, points), raw[tuple(ijk.T)])
+    _check_against_itk(vol, sitk.ReadImage(path), n=200, seed=6)
 
 
 def test_nifti_affine_with_a_flip_and_an_oblique_one(tmp_path):
     rng = np.random.default_rng(7)
     data = rng.uniform(-3, 3, size=(6, 5, 4)).astype(np.float32)  # (i, j, k)
+    # RAS: x = -2.5 k + 40, y = 1.5 i - 10, z = -0.75 j + 5
     affine = np.array([[0, 0, -2.5, 40], [1.5, 0, 0, -10], [0, -0.75, 0, 5], [0, 0, 0, 1.0]])
     nibabel.save(nibabel.Nifti1Image(data, affine), tmp_path / "f.nii.gz")
     vol = read_volume(tmp_path / "f.nii.gz")
     assert vol.shape == (5, 6, 4) and vol.spacing == (2.5, 1.5, 0.75)
-    assert vol.origin == (40 - 2.5 * 3, -10.0, 5 - 0.75 * 4)
-    ijk = np.stack(np.meshgrid(*map(np.arange, data.shape), indexing="ij"), -1).reshape(-1, 3)
-    points = nibabel.affines.apply_affine(affine, ijk)
-    np.testing.assert_array_equal(_values_at(vol, points), data[tuple(ijk.T)])
+    # LPS: x = 2.5 k - 40, y = -1.5 i + 10 (flipped: i = 5 is the origin), z as in RAS
+    assert vol.origin == (-40.0, 10 - 1.5 * 5, 5 - 0.75 * 4)
+    _check_against_itk(vol, sitk.ReadImage(str(tmp_path / "f.nii.gz")), n=120)
     c, s = np.cos(np.radians(10)), np.sin(np.radians(10))
     oblique = np.array([[c, 0, s, 1], [0, 1, 0, 2], [-s, 0, c, 3], [0, 0, 0, 1]])
     nibabel.save(nibabel.Nifti1Image(data, oblique), tmp_path / "o.nii")
@@ -332,7 +329,29 @@ def test_nifti_affine_with_a_flip_and_an_oblique_one(tmp_path):
     snapped = read_volume(tmp_path / "o.nii", oblique="nearest")
     assert snapped.shape == (4, 5, 6)
     assert_close(snapped.spacing, (1, 1, 1), rtol=1e-6)
-    assert_close(snapped.origin, (1, 2, 3), rtol=1e-6)
+    # voxel (0, 0, 0) stays where ITK puts it, (-1, -2, 3) in LPS; i and j run along about -x
+    # and -y there, so they are flipped and the origin is the far corner
+    itk = sitk.ReadImage(str(tmp_path / "o.nii"))
+    assert_close(itk.TransformIndexToPhysicalPoint((0, 0, 0)), (-1, -2, 3), atol=1e-6)
+    assert_close(snapped.origin, (-1 - 5, -2 - 4, 3), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(snapped.fields[0]),
+                                  np.transpose(data, (2, 1, 0))[:, ::-1, ::-1])
+
+
+@pytest.mark.parametrize("direction", [np.eye(3), np.diag([-1.0, 1.0, -1.0]),
+                                       [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]])
+def test_one_image_in_three_formats_reads_back_the_same(tmp_path, direction):
+    # one world frame for all formats: what SimpleITK writes as .mha, .nrrd and .nii.gz
+    img = _itk_image(direction)
+    vols = []
+    for name in ("v.mha", "v.nrrd", "v.nii.gz"):
+        sitk.WriteImage(img, str(tmp_path / name))
+        vols.append(read_volume(tmp_path / name))
+        _check_against_itk(vols[-1], img)
+    for other in vols[1:]:
+        assert other.shape == vols[0].shape
+        assert other.origin == vols[0].origin and other.spacing == vols[0].spacing
+        np.testing.assert_array_equal(np.asarray(other.fields[0]), np.asarray(vols[0].fields[0]))
 
 
 # ------------------------------------------------------------------------------------------

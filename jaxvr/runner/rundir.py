@@ -35,7 +35,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxvr.io import _atomic_write
+from jaxvr._files import atomic_write
 
 __all__ = ["RunContext", "RunDirError", "Table", "atomic_write_bytes", "atomic_write_text",
            "create_run_dir", "find_resumable", "read_status"]
@@ -54,7 +54,7 @@ def atomic_write_bytes(path, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -310,7 +310,7 @@ class RunContext:
         def write(tmp):
             with open(tmp, "wb") as f:
                 np.save(f, np.asarray(arr))
-        _atomic_write(self.dir / "arrays" / f"{name}.npy", write)
+        atomic_write(self.dir / "arrays" / f"{name}.npy", write)
 
     def load_array(self, name: str) -> np.ndarray:
         return np.load(self.dir / "arrays" / f"{name}.npy")

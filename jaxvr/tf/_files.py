@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import equinox as eqx
@@ -35,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._files import atomic_write, import_extra, write_json
 from ._base import (
     AbstractTF,
     TFTable,
@@ -67,42 +66,6 @@ STEP = 1.0 / 64  # a 1-D step rises over [edge - STEP * bin, edge + STEP * bin]
 
 # --------------------------------------------------------------------------------------------
 # small shared pieces
-
-
-def write_atomic(path, write) -> Path:
-    """Call `write(tmp)` with a temporary path in `path`'s directory, then `os.replace` it onto
-    `path` (readers never see a half-written file). Returns `path` as a `Path`."""
-    path = Path(os.fspath(path))
-    directory = path.resolve().parent
-    if not directory.is_dir():
-        raise FileNotFoundError(f"{path}: the directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp"
-                               + path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _write_json(path, doc) -> Path:
-    try:
-        text = json.dumps(doc, indent=1, allow_nan=False)
-    except ValueError as err:
-        raise ValueError(f"{path}: cannot save non-finite numbers (NaN or Inf) in JSON") from err
-
-    def write(tmp):
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-
-    return write_atomic(path, write)
 
 
 def _reject_constant(name):
@@ -241,7 +204,7 @@ def save_tf(tf, path, *, field_names=None) -> Path:
     `field_names`: one name per TF dimension (default `"field0"`, `"field1"`, ...), kept in the
     file for people and other tools. Returns `path`. Format: docs/tf-format.md.
     """
-    return _write_json(path, tf_document(tf, field_names=field_names))
+    return write_json(path, tf_document(tf, field_names=field_names))
 
 
 def _decode(entry, name: str) -> jax.Array:
@@ -442,7 +405,7 @@ def export_paraview(tf, path, *, unit_distance, name: str = "jaxvr", field_names
             "tf": doc,
         },
     }
-    return _write_json(path, [preset])
+    return write_json(path, [preset])
 
 
 def _is_preset_list(doc) -> bool:
@@ -481,19 +444,16 @@ def _linear(xp, fp, x, step: bool = False) -> np.ndarray:
 
 
 def _vtk_value(nodes, x, kind: str, colour_space: str | None = None) -> np.ndarray:
-    try:
-        from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
-        from vtkmodules.vtkRenderingCore import vtkColorTransferFunction
-    except ImportError as err:
-        raise ValueError(f"{kind} needs vtk to be evaluated as ParaView does (pip install vtk)") \
-            from err
+    purpose = f"{kind} is evaluated as ParaView does"
+    data_model = import_extra("vtkmodules.vtkCommonDataModel", purpose=purpose)
+    rendering = import_extra("vtkmodules.vtkRenderingCore", purpose=purpose)
     if colour_space is None:
-        f = vtkPiecewiseFunction()
+        f = data_model.vtkPiecewiseFunction()
         for x0, y, mid, sharp in nodes:
             f.AddPoint(x0, y, mid, sharp)
         f.ClampingOn()
         return np.asarray([f.GetValue(float(v)) for v in x])[:, None]
-    f = vtkColorTransferFunction()
+    f = rendering.vtkColorTransferFunction()
     getattr(f, {"lab": "SetColorSpaceToLab", "hsv": "SetColorSpaceToHSV",
                 "diverging": "SetColorSpaceToDiverging", "lab/ciede2000":
                 "SetColorSpaceToLabCIEDE2000"}[colour_space.lower()])()
@@ -702,13 +662,11 @@ def export_vtk_tf2d(tf, path, *, unit_distance, ranges=None, texels: int = TEXEL
     rgba, rng = vtk_tf2d_image(tf, unit_distance=unit_distance, ranges=ranges, texels=texels)
     table = _table(tf)
     names = _field_names(field_names, 2)
-    try:
-        from vtkmodules.util import numpy_support
-        from vtkmodules.vtkCommonCore import vtkStringArray
-        from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
-    except ImportError as err:
-        raise ImportError("export_vtk_tf2d writes .vti files through vtk: pip install vtk "
-                          "(vtk_tf2d_image gives the image without it)") from err
+    needs = {"purpose": "export_vtk_tf2d writes .vti files",
+             "note": "vtk_tf2d_image gives the image without it"}
+    numpy_support = import_extra("vtkmodules.util.numpy_support", **needs)
+    core = import_extra("vtkmodules.vtkCommonCore", **needs)
+    io_xml = import_extra("vtkmodules.vtkIOXML", **needs)
     img = _vtk_image(rgba, rng)
     fd = img.GetFieldData()
     for key, value in (("jaxvr_ranges", np.asarray(rng, np.float64)),
@@ -718,21 +676,21 @@ def export_vtk_tf2d(tf, path, *, unit_distance, ranges=None, texels: int = TEXEL
         arr = numpy_support.numpy_to_vtk(value.reshape(value.shape[0], -1), deep=True)
         arr.SetName(key)
         fd.AddArray(arr)
-    s = vtkStringArray()
+    s = core.vtkStringArray()
     s.SetName("jaxvr_field_names")
     for n in names:
         s.InsertNextValue(n)
     fd.AddArray(s)
 
     def write(tmp):
-        w = vtkXMLImageDataWriter()
+        w = io_xml.vtkXMLImageDataWriter()
         w.SetFileName(tmp)
         w.SetInputData(img)
         w.SetDataModeToBinary()
         if not w.Write():
             raise OSError(f"{path}: vtkXMLImageDataWriter failed")
 
-    return write_atomic(path, write)
+    return atomic_write(path, write)
 
 
 def to_vtk_volume_property(tf, prop, *, unit_distance, ranges=None, texels: int = TEXELS_2D):

@@ -1,0 +1,133 @@
+"""Writing files and reporting unreadable ones: the one place for these rules.
+
+- `atomic_write`: every file jaxvr writes appears whole or not at all (a temporary name in the
+  target directory, then `os.replace`).
+- `write_json`: strict JSON (no NaN/Infinity), written atomically.
+- `file_errors`: a reader's foreign or corrupt file becomes a `ValueError` naming the path.
+- `import_extra`: an optional library's `ImportError` names the pip extra that installs it.
+
+The lowest layer: only the standard library.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import inspect
+import json
+import os
+import traceback
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["EXTRAS", "atomic_write", "file_errors", "import_extra", "write_json"]
+
+PathLike = str | os.PathLike
+
+# errors a reader passes on unchanged: the file is missing or unreachable, or a library is
+PASS_THROUGH = (FileNotFoundError, IsADirectoryError, PermissionError, ImportError)
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+
+EXTRAS = {  # top-level module: (what pip installs it, jaxvr's extra)
+    "pydicom": ("pydicom", "dicom"),
+    "nrrd": ("pynrrd", "nrrd"),
+    "SimpleITK": ("SimpleITK", "itk"),
+    "vtkmodules": ("vtk", "vtk"),
+}
+
+
+def atomic_write(path: PathLike, write: Callable[[str], None]) -> Path:
+    """Call `write(tmp)` with a temporary path in `path`'s directory, then `os.replace` it onto
+    `path`, so a reader never sees a half-written file; on any error the temporary file is
+    removed and an existing `path` is left as it was. Returns `path` as a `Path`.
+
+    The temporary name ends in `path`'s suffix (for writers that pick a format by extension)
+    and is not created beforehand, so the file gets the usual permissions. A missing directory
+    raises `FileNotFoundError` naming it.
+    """
+    path = Path(os.fspath(path))
+    directory, base = os.path.split(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"path: the directory {directory} of {path} does not exist")
+    tmp = os.path.join(directory, f".{base}.{uuid.uuid4().hex}.tmp{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_json(path: PathLike, doc) -> Path:
+    """Write `doc` (JSON-ready: dicts, lists, strings, finite numbers) to `path` as JSON
+    (indent 1, a final newline), atomically and synced to disk. NaN or Inf raise `ValueError`
+    (JSON has no such numbers) before anything is written. Returns `path` as a `Path`."""
+    try:
+        text = json.dumps(doc, indent=1, allow_nan=False)
+    except ValueError as err:
+        raise ValueError(f"{path}: cannot save non-finite numbers (NaN or Inf) in JSON") from err
+
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    return atomic_write(path, write)
+
+
+def _raised_in_jaxvr(err: BaseException) -> bool:
+    """Whether the innermost frame of `err`'s traceback is a file of the jaxvr package (any
+    subpackage)."""
+    tb = traceback.extract_tb(err.__traceback__)
+    if not tb:
+        return False
+    where = os.path.abspath(tb[-1].filename)
+    try:
+        return os.path.commonpath([where, PACKAGE_DIR]) == PACKAGE_DIR
+    except ValueError:  # different drives
+        return False
+
+
+def file_errors(kind: str):
+    """Decorate a reader: what its libraries raise on a file that is not a readable `kind`
+    (a corrupt or foreign file) becomes a `ValueError` naming the path (the reader's first
+    argument); missing files, permissions, missing libraries and jaxvr's own `ValueError`s
+    (raised in any module of the package, naming the argument already) pass unchanged."""
+    def wrap(read):
+        arg = next(iter(inspect.signature(read).parameters))
+
+        @functools.wraps(read)
+        def reader(path, *args, **kwargs):
+            try:
+                return read(path, *args, **kwargs)
+            except PASS_THROUGH:
+                raise
+            except Exception as err:
+                if isinstance(err, ValueError) and _raised_in_jaxvr(err):
+                    raise
+                where = os.fspath(path) if isinstance(path, (str, os.PathLike)) else "the files"
+                raise ValueError(f"{arg}: {where} is not a readable {kind} "
+                                 f"({type(err).__name__}: {err})") from err
+        return reader
+    return wrap
+
+
+def import_extra(module: str, *, purpose: str, note: str = ""):
+    """Import `module` (`"SimpleITK"`, `"vtkmodules.vtkIOXML"`, ...) from an optional extra.
+
+    Its top-level package picks the extra (`EXTRAS`); when it is missing the `ImportError`
+    says `"{purpose} with {pip name}: pip install 'jaxvr[{extra}]' (or pip install {pip
+    name})"`, followed by `note` in parentheses if given.
+    """
+    pip_name, extra = EXTRAS[module.partition(".")[0]]
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        tail = f" ({note})" if note else ""
+        raise ImportError(f"{purpose} with {pip_name}: pip install 'jaxvr[{extra}]' "
+                          f"(or pip install {pip_name}){tail}") from e
