@@ -100,9 +100,16 @@ def _render(args) -> int:
         if args.scene is not None:
             print("error: give --scene or --volume, not both", file=sys.stderr)
             return 2
+        for flag, path, kind in (("--volume", args.volume, "path"), ("--tf", args.tf, "file"),
+                                 ("--cameras", args.cameras, "file")):
+            if _refuse_input(flag, path, kind):
+                return 2
+        if args.downsample < 1:
+            print(f"error: --downsample must be >= 1, got {args.downsample}", file=sys.stderr)
+            return 2
         try:
             return _render_files(args, background)
-        except ValueError as err:
+        except (ValueError, FileNotFoundError) as err:
             return _failed(err)
     name = args.scene or "default"
     vol, tf, cam = _scene(name)
@@ -132,12 +139,24 @@ def _render_files(args, background) -> int:
     vol = jaxvr.io.read_volume(args.volume)
     vol = jaxvr.Volume(np.asarray(vol.fields[:1], np.float32), spacing=vol.spacing,
                        origin=vol.origin, names=vol.names[:1])
+    if args.downsample > 1:
+        vol = vol.downsampled(args.downsample)
     if tf.ndim == 2:  # jaxvr's 2-D TFs of files are value x gradient magnitude (`jaxvr fit`)
         vol = vol.with_gradient_magnitude(field=0)
     elif tf.ndim != 1:
         raise ValueError(f"--tf: {args.tf} is a {tf.ndim}-D TF; rendering a file takes a 1-D "
                          "(value) or 2-D (value x gradient magnitude) TF")
     cams, names, _ = views.read_cameras(args.cameras)
+    names = [n if n else f"view{i:03d}" for i, n in enumerate(names)]
+    # the reference images, by path without extension (a name may omit it; we write both)
+    theirs = {os.path.abspath(os.path.splitext(os.path.join(os.path.dirname(args.cameras), n))[0])
+              for n in names}
+    for n in names:
+        stem = os.path.join(args.out, os.path.splitext(os.path.basename(n))[0])
+        if os.path.abspath(stem) in theirs:
+            raise ValueError(f"--out {args.out}: rendering would overwrite the reference "
+                             f"image {stem}.png/.exr that --cameras names; choose another "
+                             "--out")
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     imgs = np.asarray(jaxvr.render(vol, tf, cams, method=args.method, n_slices=args.slices))
@@ -166,6 +185,18 @@ def _refuse_out(path: str) -> bool:
     if msg is not None:
         print(f"error: --out {path}: {msg}", file=sys.stderr)
     return msg is not None
+
+
+def _refuse_input(flag: str, path: str, kind: str) -> bool:
+    """Whether an input `path` given by `flag` is missing (then the error is printed); `kind`:
+    "file", "dir" or "path" (either)."""
+    p = os.path.expanduser(path)
+    ok = {"file": os.path.isfile, "dir": os.path.isdir, "path": os.path.exists}[kind](p)
+    if not ok:
+        what = {"file": "file", "dir": "directory", "path": "file or directory"}[kind]
+        why = "is not a " + what if os.path.exists(p) else "does not exist"
+        print(f"error: {flag} {path}: {why}", file=sys.stderr)
+    return not ok
 
 
 def _failed(err: BaseException) -> int:
@@ -231,6 +262,8 @@ def _data_section(args) -> dict:
             "unit_distance": args.unit_distance}
     if args.validation_cameras:
         data["validation_cameras"] = absolute(args.validation_cameras)
+    if args.init_tf:
+        data["initial_tf"] = absolute(args.init_tf)
     if args.background:
         data["background"] = [float(x) for x in args.background.split(",")]
     return data
@@ -254,6 +287,13 @@ def _fit(args) -> int:
            "n_views": args.views, "method": args.method, "tf_resolution": args.tf_resolution}
     data = {"kind": "fit", "name": args.name, "fit": fit}
     if own:
+        for flag, path, kind in (("--volume", args.volume, "path"),
+                                 ("--cameras", args.cameras, "file"),
+                                 ("--validation-cameras", args.validation_cameras, "file"),
+                                 ("--images", args.images, "dir"),
+                                 ("--init-tf", args.init_tf, "file")):
+            if path and _refuse_input(flag, path, kind):
+                return 2
         try:
             data["data"] = _data_section(args)
         except ValueError:
@@ -281,7 +321,7 @@ def _fit(args) -> int:
     except runner.RunDirError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         return _failed(err)
     return _report(run_dir)
 
@@ -294,7 +334,8 @@ _FIT_FLAGS = {"fit.max_steps": "--steps", "fit.n_views": "--views", "fit.method"
               "data.volume": "--volume", "data.cameras": "--cameras", "data.images": "--images",
               "data.validation_cameras": "--validation-cameras", "data.fields": "--fields",
               "data.encoding": "--encoding", "data.background": "--background",
-              "data.downsample": "--downsample", "data.unit_distance": "--unit-distance"}
+              "data.downsample": "--downsample", "data.unit_distance": "--unit-distance",
+              "data.initial_tf": "--init-tf"}
 
 
 def _report(run_dir) -> int:
@@ -353,6 +394,8 @@ def main(argv=None) -> int:
                     "their encoding, for RGB images (default: read from the image borders)")
     ff.add_argument("--downsample", type=int, default=1, help="block-average the volume by "
                     "this factor first (default 1)")
+    ff.add_argument("--init-tf", metavar="FILE", help="start from this TF: a jaxvr TF file or "
+                    "a ParaView colour-map preset JSON (default: flat grey)")
     ff.add_argument("--unit-distance", type=float, default=0.0, help="opacity unit distance "
                     "of the ParaView/VTK export, world units (default: the smallest voxel "
                     "spacing; for a 2-D TF, VTK's sample distance: VTK corrects no 2-D TF)")
@@ -393,6 +436,8 @@ def main(argv=None) -> int:
                    help="built-in scene (default: default)")
     r.add_argument("--method", choices=METHODS, default="frustum", help="sampling method "
                    "(default frustum)")
+    r.add_argument("--downsample", type=int, default=1, help="block-average --volume by this "
+                   "factor first, as `jaxvr fit --downsample` did (default 1)")
     r.add_argument("--slices", type=int, default=128, help="slices (default 128)")
     r.add_argument("--background", metavar="R,G,B", default="1,1,1", help="PNG background, "
                    "linear (default 1,1,1: white)")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import imageio.v3 as iio
+import nibabel as nib
 import numpy as np
 import pytest
 
@@ -31,7 +32,6 @@ def dataset(tmp_path_factory):
     """A transforms.json data set as a differentiable-rendering user has one: a NIfTI volume
     (written by nibabel), RGBA PNGs of it with their cameras, 3 training views, 1 held out.
     The images are renders of a known 1-D TF (returned, with the folder)."""
-    nib = pytest.importorskip("nibabel")
     d = tmp_path_factory.mktemp("own")
     n = 12
     z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
@@ -88,8 +88,24 @@ def test_fit_from_transforms_json_writes_the_tf_and_its_export(fitted, dataset):
     tf = jaxvr.load_tf(run_dir / "tf.json")
     assert tf.ndim == 1 and tf.shape == (8,)
     assert tf.domain == truth.domain  # the data's value range, in data units
+    # the ParaView preset, read as ParaView does (linear between nodes), holds the fitted
+    # table's opacity per unit distance (the smallest voxel spacing) and its colour
     (preset,) = json.loads((run_dir / "tf" / "lm.paraview.json").read_text())
-    assert len(preset["RGBPoints"]) % 4 == 0 and len(preset["Points"]) % 4 == 0
+    u = preset["jaxvr"]["unit_distance"]
+    vol = jaxvr.io.read_volume(dataset[0] / "ball.nii.gz")
+    assert u == pytest.approx(min(vol.spacing))
+    lo, hi = tf.domain[0]
+    centres = lo + (np.arange(8) + 0.5) * (hi - lo) / 8
+    table = tf.table()
+    tau = np.asarray(table.tau, np.float64)
+    pts = np.asarray(preset["Points"], np.float64).reshape(-1, 4)
+    np.testing.assert_allclose(np.interp(centres, pts[:, 0], pts[:, 1]), -np.expm1(-tau * u),
+                               rtol=1e-6, atol=1e-9)
+    rgb = np.asarray(preset["RGBPoints"], np.float64).reshape(-1, 4)
+    colour = np.asarray(table.tau_c, np.float64) / tau[:, None]
+    for k in range(3):
+        np.testing.assert_allclose(np.interp(centres, rgb[:, 0], rgb[:, 1 + k]), colour[:, k],
+                                   rtol=1e-5, atol=1e-6)
     assert (run_dir / "index.html").is_file()
     for plot in ("tf", "tf_start", "views_view", "views_val", "loss"):
         assert (run_dir / "plots" / f"{plot}.png").is_file(), plot
@@ -116,6 +132,51 @@ def test_render_files_one_image_per_camera(fitted, dataset, tmp_path):
     assert sorted(p.name for p in tmp_path.glob("*.png")) == ["r_0.png", "r_1.png", "r_2.png"]
     img = jaxvr.io.read_exr(tmp_path / "r_0.exr")
     assert img.shape == (SIZE, SIZE, 4) and img[..., 3].max() > 0.5
+
+
+def test_fit_starts_from_a_paraview_preset(dataset, tmp_path):
+    """`--init-tf` takes a ParaView colour-map preset (written here as ParaView writes one):
+    the start renders with its opacity ramp, not the flat grey."""
+    d, _ = dataset
+    preset = [{"Name": "ramp", "ColorSpace": "RGB",
+               "RGBPoints": [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+               "Points": [0.0, 0.0, 0.5, 0.0, 1.0, 0.6, 0.5, 0.0]}]
+    (tmp_path / "ramp.json").write_text(json.dumps(preset))
+    code = cli.main(["fit", "--volume", str(d / "ball.nii.gz"),
+                     "--cameras", str(d / "transforms_train.json"), "--init-tf",
+                     str(tmp_path / "ramp.json"), "--method", "post", "--slices", "32",
+                     "--tf-resolution", "8", "--steps", "1", "--out", str(tmp_path / "runs"),
+                     "--no-progress"])
+    assert code == 0
+    run_dir = _run_dir(tmp_path / "runs")
+    start = jaxvr.io.read_exr(run_dir / "images" / "start.view0.exr")
+    # red at low values (the outside of the ball), blue inside: a red-blue start, not grey
+    lit = start[..., 3] > 0.05
+    assert lit.any() and np.ptp(start[..., 0][lit] / start[..., 3][lit]) > 0.2
+
+
+def test_render_files_refuses_to_overwrite_the_reference_images(dataset, fitted, capsys):
+    d, _ = dataset
+    code = cli.main(["render", "--volume", str(d / "ball.nii.gz"), "--tf",
+                     str(fitted / "tf.json"), "--cameras", str(d / "transforms_train.json"),
+                     "--out", str(d / "train")])
+    assert code == 1
+    assert "would overwrite the reference image" in capsys.readouterr().err
+
+
+def test_missing_inputs_name_their_flag(tmp_path, capsys):
+    assert cli.main(["fit", "--volume", str(tmp_path / "nope.nii"), "--cameras",
+                     str(tmp_path / "c.json"), "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"error: --volume {tmp_path / 'nope.nii'}: does not exist\n"
+    (tmp_path / "v.nii").write_bytes(b"")
+    assert cli.main(["fit", "--volume", str(tmp_path / "v.nii"), "--cameras",
+                     str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"error: --cameras {tmp_path}: is not a file\n"
+    assert cli.main(["render", "--volume", str(tmp_path / "v.nii"), "--tf",
+                     str(tmp_path / "t.json"), "--cameras", "c.json", "--out",
+                     str(tmp_path)]) == 2
+    assert "error: --tf" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["v.nii"]  # no run directory
 
 
 def test_fit_flags_are_checked_before_running(dataset, tmp_path, capsys):
@@ -159,7 +220,8 @@ def _example():
     return mod
 
 
-def test_fit_from_vtk_smoke(tmp_path):
+@pytest.mark.parametrize("case", ["1d", pytest.param("2d", marks=pytest.mark.slow)])
+def test_fit_from_vtk_smoke(tmp_path, case):
     """The VTK flow, tiny: VTK renders the CT head, jaxvr fits from the files, the export goes
     back to VTK. Asserts the flow completes and the fit beats a blank render; the accuracy
     figures are the full example's (docs/own-data.md)."""
@@ -167,9 +229,9 @@ def test_fit_from_vtk_smoke(tmp_path):
     why = ex.unavailable()
     if why:
         pytest.skip(why)
-    assert ex.main(["--small", "--tf", "1d", "--out", str(tmp_path)]) == 0
+    assert ex.main(["--small", "--tf", case, "--out", str(tmp_path)]) == 0
     (res,) = json.loads((tmp_path / "results.json").read_text())
-    held = views.read_images(sorted((tmp_path / "1d" / "held_out").glob("*.png")),
+    held = views.read_images(sorted((tmp_path / case / "held_out").glob("*.png")),
                              encoding="linear")[0]
     blank = float(10 * np.log10(1 / np.mean(np.asarray(held[..., :3], np.float64) ** 2)))
     assert res["held_out_psnr_db"] > blank + 3

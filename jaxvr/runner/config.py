@@ -233,6 +233,8 @@ class DataConfig:
                                                 "units; empty: the volume's min and max")
     initial_depth: float = _f(1.0, gt=0.0, doc="the flat start's optical depth along the "
                                                 "volume's diagonal")
+    initial_tf: str = _f("", doc="start from this TF instead: a jaxvr TF file (`tf.save`) or "
+                                 "a ParaView colour-map preset (read with unit_distance)")
     unit_distance: float = _f(0.0, ge=0.0, doc="ParaView/VTK opacity unit distance of the "
                                                 "exported TF (world units); 0: the volume's "
                                                 "smallest spacing. VTK corrects no 2-D TF for "

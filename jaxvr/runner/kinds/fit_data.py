@@ -21,6 +21,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 import jaxvr
@@ -30,34 +31,40 @@ from jaxvr.views import load_views
 from ..rundir import Table
 from ._common import display, figure
 
-# how `fit.loss` is read for images without alpha: their RGB over the background
-_OVER = {"l2": "l2_over", "l1": "l1_over", "l2_over": "l2_over", "l1_over": "l1_over"}
+# images without alpha are compared as RGB over the background: `fit.loss` + OVER (LOSSES)
+OVER = "_over"
 # the factor of the error maps (|render - target| x ERROR_SCALE, max over channels)
 ERROR_SCALE = 5.0
 # texels per axis (at least) of the exported 2-D TF image: whole texels per bin, ~1 MB
 TF2D_TEXELS = 256
 
 
-def load_volume(d) -> jaxvr.Volume:
-    """The volume of a `DataConfig`: read, block-averaged, float32, with the gradient
-    magnitude appended when `fields` asks for it."""
+def load_volume(d) -> tuple[jaxvr.Volume, list[tuple[float, float]]]:
+    """The volume of a `DataConfig` and the data ranges its TF is exported over.
+
+    The volume: read (`jaxvr.io.read_volume`), its first field as float32 `(1, nz, ny, nx)`,
+    block-averaged by `downsample`, with the gradient magnitude appended when `fields` asks
+    for it (`(2, nz', ny', nx')`). The ranges, one `(lo, hi)` per field: of the file as read
+    (before `downsample`), since that is what VTK stretches a 2-D TF image over."""
     vol = jaxvr.io.read_volume(os.path.expanduser(d.volume))
-    if vol.n_fields != 1:
-        vol = jaxvr.Volume(vol.fields[:1], spacing=vol.spacing, origin=vol.origin,
-                           names=vol.names[:1])
-    if vol.dtype != np.float32:
-        vol = jaxvr.Volume(np.asarray(vol.fields, np.float32), spacing=vol.spacing,
-                           origin=vol.origin, names=vol.names)
+    vol = jaxvr.Volume(np.asarray(vol.fields[:1], np.float32), spacing=vol.spacing,
+                       origin=vol.origin, names=vol.names[:1])
+    if "gradient" in d.fields:
+        full = vol.with_gradient_magnitude(field=0)
+        ranges = [full.value_range(field=f) for f in range(2)]
+    else:
+        ranges = [vol.value_range(field=0)]
     if d.downsample > 1:
         vol = vol.downsampled(d.downsample)
     if "gradient" in d.fields:
         vol = vol.with_gradient_magnitude(field=0)
-    return vol
+    return vol, ranges
 
 
 def tf_domain(vol: jaxvr.Volume, d) -> list[tuple[float, float]]:
-    """The TF domain in data units: `value_range` (or the value's min and max), and for the
-    gradient axis 0 to its 99.5th percentile (the rest clamps into the last bin)."""
+    """The TF domain in data units, one `(lo, hi)` per field of `vol` `(F, nz, ny, nx)`:
+    `value_range` (or the value's min and max), and for the gradient axis 0 to its 99.5th
+    percentile (the rest clamps into the last bin)."""
     lo, hi = d.value_range if d.value_range else vol.value_range(field=0)
     if not hi > lo:
         raise ValueError(f"data.volume: {d.volume} is constant ({lo}); a TF needs a range of "
@@ -70,10 +77,44 @@ def tf_domain(vol: jaxvr.Volume, d) -> list[tuple[float, float]]:
     return dom
 
 
-def _views(d, cameras: str, images: str | None, vol):
-    bg = tuple(d.background) if d.background else "border"
+def _views(d, cameras: str, images: str | None, vol, background=None):
+    """`load_views` with the config's encoding; `background` (linear RGB) overrides the
+    config's (the held-out views take the training views')."""
+    if background is not None:
+        bg = tuple(float(x) for x in np.asarray(background))
+        if d.encoding == "srgb":
+            bg = tuple(float(x) for x in jaxvr.io.srgb_encode(np.asarray(bg)))
+    else:
+        bg = tuple(d.background) if d.background else "border"
     return load_views(os.path.expanduser(cameras), images, encoding=d.encoding, background=bg,
                       volume=vol)
+
+
+def initial_tf(d, fc, vol, domain, unit: float):
+    """The fit's start: `data.initial_tf` (a jaxvr TF file, or a ParaView preset imported at
+    `fit.tf_resolution` bins over the value axis, constant along the gradient axis of a 2-D
+    fit), else a flat grey grid of optical depth `initial_depth` along the diagonal."""
+    r = fc.tf_resolution
+    if not d.initial_tf:
+        return jaxvr.Grid.constant((r,) * vol.n_fields, domain=domain,
+                                   tau=d.initial_depth / vol.diagonal, color=(0.5, 0.5, 0.5),
+                                   dtype=vol.dtype)
+    path = os.path.expanduser(d.initial_tf)
+    with open(path, "rb") as f:
+        head = f.read(64).lstrip()
+    if head.startswith(b"["):  # a ParaView preset list
+        tf = tfs.import_paraview(path, unit_distance=unit, resolution=r, domain=domain[:1],
+                                 dtype=vol.dtype)
+        if vol.n_fields == 2:
+            tf = jaxvr.Grid(jnp.repeat(tf.raw_tau[:, None], r, 1),
+                            jnp.repeat(tf.raw_color[:, None], r, 1), tuple(domain),
+                            parameterization=tf.parameterization)
+        return tf
+    tf = jaxvr.load_tf(path)
+    if tf.ndim != vol.n_fields:
+        raise ValueError(f"data.initial_tf: {path} is a {tf.ndim}-D TF; the fit's fields "
+                         f"{list(d.fields)} need {vol.n_fields}-D")
+    return tf
 
 
 def export_tf(tf, directory: Path, stem: str, *, field_names, unit_distance, ranges) -> list:
@@ -164,26 +205,28 @@ def run(ctx, cfg):
     from jaxvr.fit import fit as fit_tf
 
     d, fc = cfg.data, cfg.fit
-    vol = load_volume(d)
+    vol, ranges = load_volume(d)
     domain = tf_domain(vol, d)
     names = tuple(("value", "gradient magnitude")[: vol.n_fields]) if vol.names[0] in (
         "field0", "value") else (vol.names[0], f"|grad {vol.names[0]}|")[: vol.n_fields]
     train = _views(d, d.cameras, d.images or None, vol)
-    val = _views(d, d.validation_cameras, None, vol) if d.validation_cameras else None
     has_alpha = bool(train.has_alpha)
+    val = None
+    if d.validation_cameras:
+        val = _views(d, d.validation_cameras, None, vol, background=train.background)
+        if val.has_alpha != has_alpha:
+            raise ValueError(f"data.validation_cameras: {d.validation_cameras}'s images "
+                             f"{'have' if val.has_alpha else 'lack'} alpha, the training "
+                             f"images {'do not' if val.has_alpha else 'have it'}: one kind")
     bg = tuple(float(x) for x in np.asarray(train.background))
-    loss = fc.loss if has_alpha else _OVER[fc.loss]
+    loss = fc.loss if has_alpha or fc.loss.endswith(OVER) else fc.loss + OVER
     unit = d.unit_distance or float(min(vol.spacing))
     kw = {"method": fc.method, "n_slices": fc.n_slices}
     if fc.method != "post":
         kw["formula"] = fc.formula
-    r = fc.tf_resolution
-    tau0 = d.initial_depth / vol.diagonal
-    tf0 = jaxvr.Grid.constant((r,) * vol.n_fields, domain=domain, tau=tau0,
-                              color=(0.5, 0.5, 0.5), dtype=vol.dtype)
+    tf0 = initial_tf(d, fc, vol, domain, unit)
     tgt = np.asarray(train.targets)
     vtgt = np.asarray(val.targets) if val is not None else None
-    ranges = [vol.value_range(field=f) for f in range(vol.n_fields)]
     progress = sys.stderr.isatty() if ctx.progress is None else bool(ctx.progress)
 
     def start():
@@ -247,7 +290,7 @@ def run(ctx, cfg):
     compared = "RGBA (premultiplied)" if has_alpha else (
         f"RGB over the images' background {tuple(round(c, 3) for c in bg)} (linear)")
     ctx.add_table(Table(
-        "fit", f"A {'x'.join([str(r)] * vol.n_fields)} grid TF over "
+        "fit", f"A {'x'.join(str(k) for k in tf0.shape)}-bin {tf0.ndim}-D grid TF over "
         f"{' x '.join(names)} fitted to {len(tgt)} images ({tgt.shape[2]}x{tgt.shape[1]} px, "
         f"{fc.method}, {fc.n_slices} slices)" + (f", {len(vtgt)} held out" if vtgt is not None
                                                  else ""),
@@ -258,9 +301,14 @@ def run(ctx, cfg):
           x["timings"]["compile"] + x["timings"]["run"], ", ".join(x["files"])]
          for x in results],
         fmt={"train PSNR (dB)": ".2f", "held-out PSNR (dB)": ".2f", "fit (s)": ".1f"},
-        note=f"compared: {compared}, images decoded as {d.encoding}; loss {loss}; flat start "
-             f"τ = {tau0:.3g} per world unit (optical depth {d.initial_depth:g} along the "
-             f"diagonal), grey. PSNR: peak 1 over the compared channels."), headline=True)
+        note=f"compared: {compared}, images decoded as {d.encoding}; loss {loss}; start: "
+             + (d.initial_tf if d.initial_tf else
+                f"flat grey, τ = {d.initial_depth / vol.diagonal:.3g} per world unit (optical "
+                f"depth {d.initial_depth:g} along the diagonal)")
+             + ". PSNR: peak 1 over the compared channels."), headline=True)
+    if vol.n_fields == 2 and importlib.util.find_spec("vtk") is None:
+        ctx.note("no VTK 2-D TF image was exported: writing .vti files needs vtk "
+                 "(pip install 'jaxvr[vtk]'); tf.json holds the fitted TF")
     ctx.add_table(Table(
         "views", f"Per-view PSNR of {best['solver']} (the best solver)",
         ["set", "image", "PSNR (dB)"], best["per_view"], fmt={"PSNR (dB)": ".2f"}))
