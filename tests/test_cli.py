@@ -91,9 +91,11 @@ def test_fit_command_is_a_thin_wrapper(tmp_path, capsys):
     assert cli.main(["fit", "--steps", "0", "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err == "error: fit.max_steps: expected int >= 1, got 0 " \
                                       "(from --steps)\n"
-    assert cli.main(["fit", "--solver", "lm", "--solver", "newton", "--out", str(tmp_path)]) == 2
+    with pytest.raises(SystemExit) as exit_:  # argparse lists the choices (SOLVERS)
+        cli.main(["fit", "--solver", "lm", "--solver", "newton", "--out", str(tmp_path)])
+    assert exit_.value.code == 2
     err = capsys.readouterr().err
-    assert "fit.solvers[1]: expected one of 'lm'" in err and err.endswith("(from --solver)\n")
+    assert "argument --solver: invalid choice: 'newton' (choose from 'lm'," in err
 
 
 def test_info_lists_versions_and_devices(capsys):
