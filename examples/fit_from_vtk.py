@@ -310,6 +310,7 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
             "--method", args.method, "--slices", str(args.slices),
             "--tf-resolution", str(args.tf_resolution), "--steps", str(args.steps),
             "--solver", args.solver, "--unit-distance", repr(h),
+            "--set", f"fit.cg_steps={args.cg_steps}",
             "--out", os.path.join(root, "runs"), "--no-progress", "--new"]
     print("jaxvr " + " ".join(argv), flush=True)
     t0 = time.perf_counter()
@@ -345,7 +346,7 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
     jax_fitted = np.asarray(jaxvr.render(jvol, fitted, cams, method=args.method,
                                          n_slices=args.slices))[..., :3]
     cap = psnr(jax_fitted, vtk_back)
-    res = {"case": case, "image_size": args.size, "views": args.views,
+    res = {"case": case, "image_size": args.size, "views": args.views, "cg_steps": args.cg_steps,
            "held_out": args.held_out, "method": args.method, "slices": args.slices,
            "tf_resolution": args.tf_resolution, "solver": s, "steps": args.steps,
            "status": row["status"], "train_psnr_db": row["train PSNR (dB)"],
@@ -367,6 +368,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="segment")
     ap.add_argument("--tf-resolution", type=int, default=48)
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--cg-steps", type=int, default=20, help="CG iterations per LM step")
     ap.add_argument("--solver", default="lm")
     ap.add_argument("--small", action="store_true", help="tiny: 24^2 px, 3 + 1 views, "
                     "downsample 4, 16 slices, 3 steps")
@@ -381,10 +383,17 @@ def main(argv=None) -> int:
         return 0
     vtk = _vtk()
     cases = {"1d": [False], "2d": [True], "both": [False, True]}[args.tf]
-    results = [run_case(vtk, args, two_d, args.out) for two_d in cases]
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "results.json"), "w") as f:
-        json.dump(results, f, indent=1)
+    path = os.path.join(args.out, "results.json")
+    for two_d in cases:  # each case's result is kept as soon as it exists
+        res = run_case(vtk, args, two_d, args.out)
+        old = json.load(open(path)) if os.path.exists(path) else []
+        results = [r for r in old if r["case"] != res["case"]] + [res]
+        with open(path + ".tmp", "w") as f:
+            json.dump(sorted(results, key=lambda r: r["case"]), f, indent=1)
+        os.replace(path + ".tmp", path)
+    results = [r for r in json.load(open(path)) if r["case"] in
+               [("2d" if t else "1d") for t in cases]]
     print("\n| TF | held-out PSNR (dB) | round-trip PSNR (dB) | renderers' cap (dB) |")
     print("|---|---|---|---|")
     for r in results:
