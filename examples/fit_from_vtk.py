@@ -13,8 +13,12 @@ VTK and rendered at the held-out cameras. Reported (and written to `OUT/results.
 
 - held-out PSNR: jaxvr's render with the fitted TF against VTK's held-out images;
 - round trip: VTK with the exported TF against VTK with the original TF, held-out views;
-- the cap: the two renderers with the *same* piecewise-constant TF (the original tabulated at
-  the fitted resolution), so the part of the error that is the renderers' own difference.
+- the cap: the two renderers with the *same* piecewise-constant TF (the fitted one: jaxvr's
+  render against VTK's of the export), the part of the error that is the renderers' own
+  difference.
+
+`OUT/<case>_held_out.png` shows the held-out views: VTK with the original TF, jaxvr with the
+fitted TF, VTK with the exported TF (one row each).
 
     python examples/fit_from_vtk.py                 # 1-D and 2-D, 128^2 px (minutes)
     python examples/fit_from_vtk.py --tf 2d --size 96 --steps 20 --out out/vtk
@@ -233,7 +237,7 @@ def exported_property(vtk, files, *, two_d: bool):
     ParaView JSON's points for 1-D, the 2-D TF image file for 2-D, with its unit distance."""
     prop = vtk.vtkVolumeProperty()
     if not two_d:
-        (preset,) = json.load(open(files["paraview"]))
+        (preset,) = read_json(files["paraview"])
         otf, ctf = vtk.vtkPiecewiseFunction(), vtk.vtkColorTransferFunction()
         p = preset["Points"]
         for k in range(0, len(p), 4):
@@ -254,6 +258,22 @@ def exported_property(vtk, files, *, two_d: bool):
         prop.SetTransferFunction2D(img)
         prop.SetScalarOpacityUnitDistance(unit)
     return prop
+
+
+def read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def montage(path, rows) -> None:
+    """A PNG of image rows (each a list of linear RGB `(H, W, 3)`), sRGB-encoded."""
+    import imageio.v3 as iio
+
+    import jaxvr.io
+
+    grid = np.concatenate([np.concatenate(r, axis=1) for r in rows], axis=0)
+    iio.imwrite(path, np.round(255 * jaxvr.io.srgb_encode(grid)).astype(np.uint8),
+                extension=".png")
 
 
 def psnr(a, b) -> float:
@@ -319,7 +339,7 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
     t_fit = time.perf_counter() - t0
     runs = os.path.join(root, "runs")
     run_dir = max((os.path.join(runs, d) for d in os.listdir(runs)), key=os.path.getmtime)
-    metrics = json.load(open(os.path.join(run_dir, "metrics.json")))
+    metrics = read_json(os.path.join(run_dir, "metrics.json"))
     fit_row = next(t for t in metrics["tables"] if t["name"] == "fit")["rows"][0]
     cols = next(t for t in metrics["tables"] if t["name"] == "fit")["columns"]
     row = dict(zip(cols, fit_row, strict=True))
@@ -346,6 +366,9 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
     jax_fitted = np.asarray(jaxvr.render(jvol, fitted, cams, method=args.method,
                                          n_slices=args.slices))[..., :3]
     cap = psnr(jax_fitted, vtk_back)
+    # rows: VTK with the original TF, jaxvr with the fitted one, VTK with the exported one
+    montage(os.path.join(out, f"{case}_held_out.png"),
+            [list(vtk_orig), list(jax_fitted), list(vtk_back)])
     res = {"case": case, "image_size": args.size, "views": args.views, "cg_steps": args.cg_steps,
            "held_out": args.held_out, "method": args.method, "slices": args.slices,
            "tf_resolution": args.tf_resolution, "solver": s, "steps": args.steps,
@@ -379,7 +402,7 @@ def main(argv=None) -> int:
         args.slices, args.steps, args.tf_resolution = 16, 3, 12
     why = unavailable()
     if why:
-        print(f"fit_from_vtk: cannot run: {why}")
+        print(f"fit_from_vtk: skipping: {why}")
         return 0
     vtk = _vtk()
     cases = {"1d": [False], "2d": [True], "both": [False, True]}[args.tf]
@@ -387,12 +410,12 @@ def main(argv=None) -> int:
     path = os.path.join(args.out, "results.json")
     for two_d in cases:  # each case's result is kept as soon as it exists
         res = run_case(vtk, args, two_d, args.out)
-        old = json.load(open(path)) if os.path.exists(path) else []
+        old = read_json(path) if os.path.exists(path) else []
         results = [r for r in old if r["case"] != res["case"]] + [res]
         with open(path + ".tmp", "w") as f:
             json.dump(sorted(results, key=lambda r: r["case"]), f, indent=1)
         os.replace(path + ".tmp", path)
-    results = [r for r in json.load(open(path)) if r["case"] in
+    results = [r for r in read_json(path) if r["case"] in
                [("2d" if t else "1d") for t in cases]]
     print("\n| TF | held-out PSNR (dB) | round-trip PSNR (dB) | renderers' cap (dB) |")
     print("|---|---|---|---|")

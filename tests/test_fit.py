@@ -346,7 +346,8 @@ def test_interrupt_keeps_the_best_and_a_checkpoint(problem, tmp_path):
 # examples: each `examples/*.py --small` runs (in parallel subprocesses)
 
 EXAMPLES = sorted(f for f in os.listdir(os.path.join(ROOT, "examples")) if f.endswith(".py"))
-SLOW_EXAMPLES = {"fit_2d_ct_head.py"}  # 45 s even with --small: under -m slow
+# 45 s even with --small: under -m slow (fit_from_vtk's smoke is tests/test_own_data.py)
+SLOW_EXAMPLES = {"fit_2d_ct_head.py", "fit_from_vtk.py"}
 
 
 @pytest.fixture(scope="module")
