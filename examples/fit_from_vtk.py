@@ -276,6 +276,12 @@ def montage(path, rows) -> None:
                 extension=".png")
 
 
+def vol_ranges(jaxvr, path):
+    """The (value, gradient magnitude) ranges of the volume file as jaxvr computes them."""
+    v = jaxvr.io.read_volume(path).with_gradient_magnitude(field=0)
+    return [tuple(v.value_range(field=k)) for k in (0, 1)]
+
+
 def psnr(a, b) -> float:
     mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
     return float(10 * np.log10(1.0 / mse)) if mse > 0 else float("inf")
@@ -332,13 +338,20 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
             "--solver", args.solver, "--unit-distance", repr(h),
             "--set", f"fit.cg_steps={args.cg_steps}",
             "--out", os.path.join(root, "runs"), "--no-progress", "--new"]
-    print("jaxvr " + " ".join(argv), flush=True)
-    t0 = time.perf_counter()
-    if jaxvr.cli.main(argv) != 0:
-        raise SystemExit(f"jaxvr fit failed ({case})")
-    t_fit = time.perf_counter() - t0
     runs = os.path.join(root, "runs")
-    run_dir = max((os.path.join(runs, d) for d in os.listdir(runs)), key=os.path.getmtime)
+    done = [os.path.join(runs, d) for d in os.listdir(runs)
+            if os.path.exists(os.path.join(runs, d, "tf.json"))] if os.path.isdir(runs) else []
+    t_fit = None
+    if args.reuse_fit and done:
+        run_dir = max(done, key=os.path.getmtime)
+        print(f"reusing the fit in {run_dir}", flush=True)
+    else:
+        print("jaxvr " + " ".join(argv), flush=True)
+        t0 = time.perf_counter()
+        if jaxvr.cli.main(argv) != 0:
+            raise SystemExit(f"jaxvr fit failed ({case})")
+        t_fit = time.perf_counter() - t0
+        run_dir = max((os.path.join(runs, d) for d in os.listdir(runs)), key=os.path.getmtime)
     metrics = read_json(os.path.join(run_dir, "metrics.json"))
     fit_row = next(t for t in metrics["tables"] if t["name"] == "fit")["rows"][0]
     cols = next(t for t in metrics["tables"] if t["name"] == "fit")["columns"]
@@ -346,19 +359,39 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
 
     # the round trip: the export rendered by VTK at the held-out cameras
     s = args.solver
+    fitted = jaxvr.load_tf(os.path.join(run_dir, "tf.json"))
     files = {"paraview": os.path.join(run_dir, "tf", f"{s}.paraview.json"),
              "tf2d": os.path.join(run_dir, "tf", f"{s}.tf2d.vti")}
-    back = VTKScene(vtk, image, exported_property(vtk, files, two_d=two_d), args.size,
-                    two_d=two_d, sample_distance=h)
-    shoot_all(back, [(e["position"], e["focal_point"], e["view_up"]) for e in held],
-              os.path.join(root, "round_trip"), "held")
     names = [e["image"] for e in held]
+    held_cams = [(e["position"], e["focal_point"], e["view_up"]) for e in held]
     vtk_orig = read_rgb([os.path.join(root, "held_out", n) for n in names])
-    vtk_back = read_rgb([os.path.join(root, "round_trip", n) for n in names])
+
+    def vtk_round_trip(files, folder):
+        back = VTKScene(vtk, image, exported_property(vtk, files, two_d=two_d), args.size,
+                        two_d=two_d, sample_distance=h)
+        shoot_all(back, held_cams, os.path.join(root, folder), "held")
+        return read_rgb([os.path.join(root, folder, n) for n in names])
+
+    extra = {}
+    if two_d:
+        # VTK stretches a 2-D TF image over its y-axis array's own range. The run directory's
+        # export assumes jaxvr's gradient magnitude, whose boundary voxels differ from
+        # vtkImageGradientMagnitude's (its range is larger); a VTK user re-exports over the
+        # arrays' ranges. Both are measured, exported by this version's exporter.
+        jranges = [vol_ranges(jaxvr, vol_path)[k] for k in (0, 1)]
+        vtk_ranges = [image.GetPointData().GetArray(k).GetRange() for k in (0, 1)]
+        for key, rng in (("jaxvr", jranges), ("vtk", vtk_ranges)):
+            path = os.path.join(root, f"tf2d_{key}_ranges.vti")
+            jaxvr.tf.export_vtk_tf2d(fitted, path, unit_distance=h, ranges=rng)
+            back = vtk_round_trip({"tf2d": path}, f"round_trip_{key}_ranges")
+            extra[f"round_trip_{key}_ranges_psnr_db"] = psnr(back, vtk_orig)
+        extra["gradient_range_vtk"], extra["gradient_range_jaxvr"] = vtk_ranges[1], jranges[1]
+        vtk_back = back  # the VTK user's export
+    else:
+        vtk_back = vtk_round_trip(files, "round_trip")
     round_trip = psnr(vtk_back, vtk_orig)
 
     # the cap: one piecewise-constant TF (the fitted one) in both renderers
-    fitted = jaxvr.load_tf(os.path.join(run_dir, "tf.json"))
     jvol = jaxvr.io.read_volume(vol_path)
     if two_d:
         jvol = jvol.with_gradient_magnitude(field=0)
@@ -375,7 +408,7 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
            "status": row["status"], "train_psnr_db": row["train PSNR (dB)"],
            "held_out_psnr_db": row["held-out PSNR (dB)"], "round_trip_psnr_db": round_trip,
            "renderers_cap_psnr_db": cap, "vtk_seconds": t_vtk, "fit_seconds": t_fit,
-           "run_dir": run_dir}
+           "run_dir": run_dir, **extra}
     print(json.dumps(res, indent=1), flush=True)
     return res
 
@@ -395,6 +428,8 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="lm")
     ap.add_argument("--small", action="store_true", help="tiny: 24^2 px, 3 + 1 views, "
                     "downsample 4, 16 slices, 3 steps")
+    ap.add_argument("--reuse-fit", action="store_true", help="use the last completed fit "
+                    "under OUT/<case>/runs instead of fitting again (VTK renders anew)")
     ap.add_argument("--out", default="out/fit_from_vtk")
     args = ap.parse_args(argv)
     if args.small:
@@ -411,6 +446,9 @@ def main(argv=None) -> int:
     for two_d in cases:  # each case's result is kept as soon as it exists
         res = run_case(vtk, args, two_d, args.out)
         old = read_json(path) if os.path.exists(path) else []
+        prev = [r for r in old if r["case"] == res["case"]]
+        if res["fit_seconds"] is None and prev:  # a reused fit keeps its measured time
+            res["fit_seconds"] = prev[0].get("fit_seconds")
         results = [r for r in old if r["case"] != res["case"]] + [res]
         with open(path + ".tmp", "w") as f:
             json.dump(sorted(results, key=lambda r: r["case"]), f, indent=1)

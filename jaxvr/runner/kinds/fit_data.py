@@ -35,8 +35,6 @@ from ._common import display, figure
 OVER = "_over"
 # the factor of the error maps (|render - target| x ERROR_SCALE, max over channels)
 ERROR_SCALE = 5.0
-# texels per axis (at least) of the exported 2-D TF image: whole texels per bin, ~1 MB
-TF2D_TEXELS = 256
 
 
 def load_volume(d) -> tuple[jaxvr.Volume, list[tuple[float, float]]]:
@@ -129,8 +127,10 @@ def export_tf(tf, directory: Path, stem: str, *, field_names, unit_distance, ran
                             field_names=field_names)
     elif tf.ndim == 2 and importlib.util.find_spec("vtk") is not None:
         out.append(directory / f"{stem}.tf2d.vti")
+        # the exporter's default texels: VTK filters the image linearly, so bins need many
+        # texels each (the zlib-compressed file stays ~1 MB)
         tfs.export_vtk_tf2d(tf, out[-1], unit_distance=unit_distance, ranges=ranges,
-                            texels=TF2D_TEXELS, field_names=field_names)
+                            field_names=field_names)
     return out
 
 
