@@ -1,5 +1,8 @@
 """Shared test helpers: tolerant comparisons and a finite-difference JVP scaled to the problem."""
 
+import ctypes.util
+import importlib.util
+import os
 from collections.abc import Callable
 
 import jax
@@ -46,3 +49,15 @@ def check_jvp_against_fd(f: Callable, x, v, *, rtol=1e-5, atol=1e-8, rel_step=1e
     fd = fd_jvp(f, x, v, rel_step=rel_step)
     for t, d in zip(jax.tree_util.tree_leaves(tangent), jax.tree_util.tree_leaves(fd), strict=True):
         assert_close(t, d, atol=atol, rtol=rtol, what="JVP vs finite difference")
+
+
+def vtk_offscreen_unavailable() -> str | None:
+    """Why VTK cannot render offscreen here (no vtk, or no OSMesa/EGL library for the window
+    class `VTK_DEFAULT_OPENGL_WINDOW` names), or None."""
+    if importlib.util.find_spec("vtk") is None:
+        return "`import vtk` fails (optional extra: pip install -e '.[peers]')"
+    window = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
+    lib = {"vtkOSOpenGLRenderWindow": "OSMesa", "vtkEGLRenderWindow": "EGL"}.get(window)
+    if lib and ctypes.util.find_library(lib) is None:
+        return f"lib{lib} not found for {window} (apt-get install libosmesa6 or Mesa EGL)"
+    return None

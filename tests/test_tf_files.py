@@ -6,7 +6,6 @@ homogeneous slab is rendered with vtkGPUVolumeRayCastMapper (offscreen) to compa
 with `1 - exp(-tau L)`. The VTK tests skip where vtk or offscreen OpenGL is missing.
 """
 
-import ctypes.util
 import importlib.util
 import json
 import os
@@ -30,21 +29,11 @@ from jaxvr.tf import (
     vtk_tf2d_image,
 )
 
-
-def _offscreen_unavailable() -> str | None:
-    """Why VTK cannot render offscreen here, or None."""
-    if importlib.util.find_spec("vtk") is None:
-        return "`import vtk` fails (optional extra: pip install -e '.[peers]')"
-    window = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
-    lib = {"vtkOSOpenGLRenderWindow": "OSMesa", "vtkEGLRenderWindow": "EGL"}.get(window)
-    if lib and ctypes.util.find_library(lib) is None:
-        return f"lib{lib} not found for {window} (apt-get install libosmesa6 or Mesa EGL)"
-    return None
-
+from .helpers import vtk_offscreen_unavailable
 
 HAS_VTK = importlib.util.find_spec("vtk") is not None
 needs_vtk = pytest.mark.skipif(not HAS_VTK, reason="needs vtk (pip install -e '.[peers]')")
-_WHY = _offscreen_unavailable()
+_WHY = vtk_offscreen_unavailable()
 needs_gl = pytest.mark.skipif(_WHY is not None, reason=f"VTK cannot render offscreen: {_WHY}")
 
 

@@ -6,8 +6,6 @@ back with `load_views` and render with `jaxvr.render`: the alpha centroids agree
 of a pixel (measured: <= 0.03 px, correlation >= 0.996; vtk 9.7.2, Mesa llvmpipe, OSMesa).
 """
 
-import ctypes.util
-import importlib.util
 import json
 import math
 import os
@@ -23,6 +21,8 @@ import pytest
 import jaxvr
 from jaxvr import views
 from jaxvr.io import write_exr, write_png
+
+from .helpers import vtk_offscreen_unavailable
 
 # --------------------------------------------------------------------------------------------
 # helpers
@@ -109,14 +109,6 @@ def _assert_same_cameras(a, b, tol=1e-6):
 # VTK alignment
 
 
-def _offscreen_unavailable():
-    if importlib.util.find_spec("vtk") is None:
-        return "`import vtk` fails (optional extra: pip install -e '.[peers]')"
-    window = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
-    lib = {"vtkOSOpenGLRenderWindow": "OSMesa", "vtkEGLRenderWindow": "EGL"}.get(window)
-    if lib and ctypes.util.find_library(lib) is None:
-        return f"lib{lib} not found for {window} (apt-get install libosmesa6)"
-    return None
 
 
 N = 32
@@ -228,8 +220,8 @@ def _parallel(centre):
     return setup
 
 
-@pytest.mark.skipif(_offscreen_unavailable() is not None,
-                    reason=f"VTK cannot render offscreen: {_offscreen_unavailable()}")
+@pytest.mark.skipif(vtk_offscreen_unavailable() is not None,
+                    reason=f"VTK cannot render offscreen: {vtk_offscreen_unavailable()}")
 @pytest.mark.parametrize("setup", [_perspective, _horizontal, _parallel])
 def test_vtk_camera_lines_up_with_jaxvr(tmp_path, setup):
     field, centre = _blob()

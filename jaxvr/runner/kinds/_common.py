@@ -28,6 +28,16 @@ def timed(fn, repeats: int):
                  "runs_s": runs}
 
 
+def solver_options(fc, solver: str) -> dict:
+    """`jaxvr.fit`'s `solver_options` from a `FitConfig`: adam's learning rate, the
+    least-squares solvers' CG iterations per step."""
+    if solver == "adam":
+        return {"learning_rate": fc.learning_rate}
+    if solver in ("lm", "gauss_newton", "dogleg"):
+        return {"cg_steps": fc.cg_steps}
+    return {}
+
+
 def errors(img, ref) -> dict:
     """RMSE, max abs, PSNR (peak 1) over RGBA, and NaN/Inf counts, of `img` against `ref`."""
     a = np.asarray(img, np.float64)

@@ -18,7 +18,7 @@ import jaxvr
 
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import display, figure
+from ._common import display, figure, solver_options
 
 
 def _cameras(n_train, n_val, image_size, dt):
@@ -61,9 +61,7 @@ def run(ctx, cfg):
         uid = f"fit.{solver}"
 
         def unit():
-            opts = ({"learning_rate": fc.learning_rate} if solver == "adam" else
-                    {"cg_steps": fc.cg_steps} if solver in ("lm", "gauss_newton", "dogleg")
-                    else {})
+            opts = solver_options(fc, solver)
             ckpt = ctx.dir / "arrays" / f"{uid}.ckpt.npz"
             res = fit_tf(scene.volume, train, tgt, tf0, solver=solver, loss=fc.loss,
                          regularizers={"laplacian": fc.laplacian} if fc.laplacian else None,

@@ -29,7 +29,7 @@ from jaxvr import tf as tfs
 from jaxvr.views import load_views
 
 from ..rundir import Table
-from ._common import display, figure
+from ._common import display, figure, solver_options
 
 # images without alpha are compared as RGB over the background: `fit.loss` + OVER (LOSSES)
 OVER = "_over"
@@ -243,9 +243,7 @@ def run(ctx, cfg):
         uid = f"fit.{solver}"
 
         def unit_fn():
-            opts = ({"learning_rate": fc.learning_rate} if solver == "adam" else
-                    {"cg_steps": fc.cg_steps} if solver in ("lm", "gauss_newton", "dogleg")
-                    else {})
+            opts = solver_options(fc, solver)
             ckpt = ctx.dir / "arrays" / f"{uid}.ckpt.npz"
             res = fit_tf(vol, train.cameras, tgt, tf0, solver=solver, loss=loss,
                          background=bg,
