@@ -28,6 +28,7 @@ import numpy as np
 import optimistix as optx
 
 from .. import _checks
+from .._files import atomic_write
 from ..camera import Camera
 from ..integrals import box_mean, integral_table
 from ..preintegrate import DEFAULT_EPS
@@ -218,17 +219,13 @@ def save_checkpoint(path, *, y, state, step: int, history: dict, best_y, best_lo
         arrays[f"state_{i}"] = x
     for k, v in history.items():
         arrays[f"history_{k}"] = np.asarray(v, np.float64)
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".jaxvr-ckpt-", suffix=".npz", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: np.savez appends no ".npz" to the name
             np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)
     return path
 
 

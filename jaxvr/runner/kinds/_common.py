@@ -73,3 +73,15 @@ def figure(*, figsize=(6.0, 4.0)):
     return Figure(figsize=figsize, layout="constrained")
 
 
+def plot_loss(ctx, results, *, xlabel: str, ylabel: str, title: str) -> None:
+    """Save the objective per step of each fit result (`{"solver", "history": {"loss"}}`) as
+    one semilog plot named `loss`."""
+    fig = figure()
+    ax = fig.add_subplot()
+    for res in results:
+        h = np.asarray(res["history"]["loss"], np.float64)
+        ax.semilogy(np.arange(1, len(h) + 1), h, label=res["solver"])
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend()
+    ctx.save_plot("loss", fig, title=title)

@@ -18,7 +18,7 @@ import jaxvr
 
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import display, figure, solver_options
+from ._common import display, figure, plot_loss, solver_options
 
 
 def _cameras(n_train, n_val, image_size, dt):
@@ -114,15 +114,7 @@ def run(ctx, cfg):
         note="targets rendered from the ground-truth Gaussian mixture with the same method; "
              f"flat start tau = {fc.initial_tau:g}, grey."), headline=True)
 
-    fig = figure()
-    ax = fig.add_subplot()
-    for res in results:
-        h = np.asarray(res["history"]["loss"], np.float64)
-        ax.semilogy(np.arange(1, len(h) + 1), h, label=res["solver"])
-    ax.set_xlabel("step")
-    ax.set_ylabel("objective")
-    ax.legend()
-    ctx.save_plot("loss", fig, title="loss history")
+    plot_loss(ctx, results, xlabel="step", ylabel="objective", title="loss history")
 
     if scene.ndim == 2:
         fig = figure(figsize=(3.0 * (len(results) + 1), 3.0))

@@ -29,7 +29,7 @@ from jaxvr import tf as tfs
 from jaxvr.views import load_views
 
 from ..rundir import Table
-from ._common import display, figure, solver_options
+from ._common import display, figure, plot_loss, solver_options
 
 # images without alpha are compared as RGB over the background: `fit.loss` + OVER (LOSSES)
 OVER = "_over"
@@ -348,15 +348,8 @@ def run(ctx, cfg):
     side_by_side("view", min(4, len(tgt)), "Training images")
     if vtgt is not None:
         side_by_side("val", min(4, len(vtgt)), "Held-out images")
-    fig = figure()
-    ax = fig.add_subplot()
-    for x in results:
-        h = np.asarray(x["history"]["loss"], np.float64)
-        ax.semilogy(np.arange(1, len(h) + 1), h, label=x["solver"])
-    ax.set_xlabel("solver step")
-    ax.set_ylabel(f"objective ({loss})")
-    ax.legend()
-    ctx.save_plot("loss", fig, title="objective per solver step")
+    plot_loss(ctx, results, xlabel="solver step", ylabel=f"objective ({loss})",
+              title="objective per solver step")
     return {"title": f"{cfg.run_name}: a {vol.n_fields}-D TF fitted to "
                      f"{Path(d.cameras).name}'s images of {Path(d.volume).name}",
             "summary": {"best solver": s, "status": best["status"],
