@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_RENDER_DEFAULTS, fit
+from jaxvr.fit import FIT_SCHEDULE, fit
 
 HU_LO, HU_HI = -1024.0, 2986.0
 
@@ -84,8 +84,8 @@ def main(argv=None):
     render = dict(method="frustum", formula="kraus", n_slices=n_slices)
     cams = views(vol, n_views, size, held_out=False)
     vcams = views(vol, n_views, size, held_out=True)  # as many (one compiled render)
-    targets = jaxvr.render(vol, truth, cams, **render, **FIT_RENDER_DEFAULTS)
-    vtargets = jaxvr.render(vol, truth, vcams, **render, **FIT_RENDER_DEFAULTS)
+    targets = jaxvr.render(vol, truth, cams, **render, schedule=FIT_SCHEDULE)
+    vtargets = jaxvr.render(vol, truth, vcams, **render, schedule=FIT_SCHEDULE)
 
     start = jaxvr.Grid.constant((bins, bins), domain=truth.domain, tau=0.02,
                                 color=(0.5, 0.5, 0.5))

@@ -317,7 +317,7 @@ def run_case(vtk, args, two_d: bool, out: str) -> dict:
     else:
         tf_keep = original_tf_1d(vtk, prop)
     scene = VTKScene(vtk, image, prop, args.size, two_d=two_d, sample_distance=h)
-    scene._tf = tf_keep
+    scene.tf_objects = tf_keep  # VTK objects the property refers to, kept alive
     centre = np.asarray(vol.center)
     dist = 2.2 * vol.diagonal
     train = shoot_all(scene, orbit_cameras(centre, dist, args.views), os.path.join(root, "images"),

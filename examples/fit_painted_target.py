@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_RENDER_DEFAULTS, fit
+from jaxvr.fit import FIT_SCHEDULE, fit
 
 
 def camera(vol, size: int):
@@ -39,7 +39,7 @@ def paint(vol, cam, n_slices: int) -> np.ndarray:
         covariances=[[0.05, 0.15 * g1], [0.05, 0.1 * g1]],
         amplitudes=[6.0, 3.0], colors=[[1.0, 0.55, 0.2], [0.2, 0.55, 1.0]],
         domain=[(0.0, 1.0), (0.0, g1)], resolution=(64, 64))
-    img = np.asarray(jaxvr.render(vol, tf, cam, n_slices=n_slices, **FIT_RENDER_DEFAULTS),
+    img = np.asarray(jaxvr.render(vol, tf, cam, n_slices=n_slices, schedule=FIT_SCHEDULE),
                      np.float64)
     rgb, a = img[..., :3], img[..., 3:]
     warm = np.clip((rgb[..., 0] - rgb[..., 2]) / np.maximum(a[..., 0], 1e-6), 0, 1)[..., None]

@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_RENDER_DEFAULTS, fit
+from jaxvr.fit import FIT_SCHEDULE, fit
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,9 +88,9 @@ def problem(cfg: Config, formula: str = "kraus") -> dict:
     render = dict(method="frustum", formula=formula, n_slices=cfg.n_slices)
     return dict(vol=vol, truth=truth, cams=cams, vcams=vcams, render=render,
                 targets=np.asarray(jaxvr.render(vol, truth, cams, **render,
-                                                **FIT_RENDER_DEFAULTS)),
+                                                schedule=FIT_SCHEDULE)),
                 vtargets=np.asarray(jaxvr.render(vol, truth, vcams, **render,
-                                                 **FIT_RENDER_DEFAULTS)))
+                                                 schedule=FIT_SCHEDULE)))
 
 
 def run_fit(p: dict, cfg: Config, solver: str, steps: int, options: dict, *, tau=1.0,

@@ -1,6 +1,6 @@
 """The issue's hardest matched-error point, timed alternated in one process: the CT head /4 at
 512² (the runner's `ct_head` scene, 2-D TF of 64 bins), RMSE <= 0.003 against the float64
-reference. The plain JAX marcher (`experiments/plain_marcher.py`) needs 256 slices for it
+reference. The plain JAX marcher (`jaxvr.peers.plain_jax`) needs 256 slices for it
 (RMSE 0.00245; 0.00303 at 224), jaxvr's post with nearest lookups 224 (0.00286), both figures
 from `jaxvr run configs/perf_targets_512_skip.yaml`. Each round renders every variant once, in
 turn, so that the machine's load falls on all of them alike (`perf.alternated`); medians (and
@@ -21,15 +21,14 @@ import jax
 import numpy as np
 
 import jaxvr
+from jaxvr.metrics import image_errors
+from jaxvr.peers import plain_jax
 from jaxvr.runner.config import SceneConfig
-from jaxvr.runner.kinds._common import errors
 from jaxvr.runner.scenes import make_scene
 
 try:
-    from experiments import plain_marcher
     from experiments.perf import alternated
 except ImportError:  # run as a script from experiments/
-    import plain_marcher
     from perf import alternated
 
 
@@ -42,7 +41,7 @@ def variants(scene):
                                     n_slices=224, **kw)
 
     return {
-        "plain JAX marcher, 256 slices": plain_marcher.make_renderer(vol, tf, cam, 256),
+        "plain JAX marcher, 256 slices": plain_jax.make_renderer(vol, tf, cam, 256),
         "post, 224 slices, exact skipping": post(),
         "post, 224 slices, empty_tolerance 1e-3": post(empty_tolerance=1e-3),
         "post, 224 slices, empty_tolerance 1e-3, 32-px tiles, 16-slice chunks":
@@ -62,7 +61,7 @@ def main(argv=None):
     scene = make_scene(SceneConfig(name="ct_head", downsample=4, image_size=512,
                                    tf_resolution=64))
     fs = variants(scene)
-    rmse = {} if ref is None else {name: errors(f(), ref)["rmse"] for name, f in fs.items()}
+    rmse = {} if ref is None else {name: image_errors(f(), ref)["rmse"] for name, f in fs.items()}
     times = alternated(fs, args.rounds, compiled=ref is not None)
     base = next(iter(times))
     med0, min0 = np.median(times[base]), np.min(times[base])

@@ -124,12 +124,12 @@ def sampling(slab):
 
 
 def trilinear(volume, points, direction):
-    from jaxvr.volume import _trilinear
+    from jaxvr.volume import trilinear
 
     def f(volume):
         def step(acc, k):
             p = points + (0.02 * k) * direction
-            return acc + _trilinear(volume, p, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0], None
+            return acc + trilinear(volume, p, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0], None
         return scan(step, jnp.zeros((NU, NV), volume.dtype))
     return [("trilinear sample at arbitrary points (8 gathers)", f)]
 

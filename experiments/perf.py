@@ -14,7 +14,7 @@
    time, and XLA's temp-buffer size of the compiled gradient for two checkpoint chunk sizes.
 5. Variants (only when asked for: `--sections variants`): the ways of cutting the image that
    `render` picks by constants tuned on this CPU (skipping tiles in batches of
-   `render.BATCH_PIXELS`, one tile in bands of `render.BAND_PIXELS`) against their
+   `tiling.BATCH_PIXELS`, one tile in bands of `tiling.BAND_PIXELS`) against their
    alternatives, on Table 1's scene: for a first run on another device (a GPU, where XLA's
    fixed cost per kernel and the parallel width differ).
 6. Skipping granularity (only when asked for: `--sections granularity`): Table 1's scene with
@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxvr
+from jaxvr import integrals, internals
 
 
 def best_time(f, repeats):
@@ -149,9 +150,8 @@ def table1(res, n_slices, repeats, lines):
 def nonempty_samples(vol, tf, cam, n_slices):
     """The fraction of samples (pixel centres x slices) whose TF bin has extinction: the work a
     per-sample skipper would do, the floor for empty-space skipping."""
-    r = sys.modules["jaxvr.render"]
     table = jaxvr.integral_table(tf)
-    depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
+    depths = jnp.asarray(internals.slicing.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
     org, drc = (x.astype(vol.dtype) for x in cam.rays(corners=False))
     nonempty = 0.0
     for z in depths:
@@ -162,15 +162,15 @@ def nonempty_samples(vol, tf, cam, n_slices):
 
 def active_pairs(vol, tf, cam, n_slices, *, tile, chunk):
     """The fraction of (tile, chunk) pairs the frustum renderer computes with empty-space
-    skipping (`_active_chunks`: bricks of `render.brick_edge` voxels, 2-pixel margins)."""
-    r = sys.modules["jaxvr.render"]
+    skipping (`skipping.active_chunks`: bricks of `skipping.brick_edge` voxels, 2-pixel
+    margins)."""
     table = jaxvr.integral_table(tf)
-    depths = jnp.asarray(r.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
-    _, _, z0, z1 = r._chunked_slabs(depths, "frustum", chunk)
+    depths = jnp.asarray(internals.slicing.resolve_depths(vol, cam, n_slices=n_slices), vol.dtype)
+    _, _, z0, z1 = internals.slicing.chunked_slabs(depths, "frustum", chunk)
     h, w = cam.image_size
     n_ty, n_tx = -(-h // tile), -(-w // tile)
-    active = r._active_chunks(vol, table, cam, tile, n_ty, n_tx, jnp.min(z0, 1), jnp.max(z1, 1),
-                              vol.dtype)
+    active = internals.skipping.active_chunks(vol, table, cam, tile, n_ty, n_tx, jnp.min(z0, 1),
+                                    jnp.max(z1, 1), vol.dtype)
     return float(jnp.mean(active))
 
 
@@ -186,8 +186,8 @@ def skipping(res, n_slices, repeats, lines):
     c = np.asarray(vol.center)
     cam = jaxvr.look_at(c + np.array([0.0, -2.0, 0.3]) * vol.diagonal, c, image_size=(res, res),
                         width=vol.diagonal * 0.85)
-    tile = sys.modules["jaxvr.render"].auto_tile((res, res))  # render's default, tile="auto"
-    edge = sys.modules["jaxvr.render"].brick_edge(vol.shape)
+    tile = internals.tiling.auto_tile((res, res))  # render's default, tile="auto"
+    edge = internals.skipping.brick_edge(vol.shape)
     lines += [f"### Skipping: {name}, frustum, {res}^2, {n_slices} slices", "",
               "| TF | plain (s) | + empty-space skipping (s) | speed-up | max diff "
               "| + early termination 1e-3 (s) | speed-up | max diff | non-empty samples "
@@ -240,7 +240,6 @@ def tolerances(vol, name, cam, n_slices, repeats, lines, s, tile):
               "pixel within alpha 1 - e^-t and colour t c + (e^t - 1) C (about 2 t here):", "",
               "| empty_tolerance | time (s) | speed-up over no skipping | max diff "
               "| non-empty bricks |", "|---|---|---|---|---|"]
-    render_mod = sys.modules["jaxvr.render"]
     table = jaxvr.integral_table(tf)
     plain = jax.jit(lambda v, t: jaxvr.render(v, t, cam, method="frustum", n_slices=n_slices,
                                               tile=None, skip_empty=False))
@@ -253,7 +252,7 @@ def tolerances(vol, name, cam, n_slices, repeats, lines, s, tile):
             empty_tolerance=tol))
         img = f(vol, tf)
         tt = best_time(lambda f=f: f(vol, tf), repeats)[0]
-        ne = float(jnp.mean(render_mod._nonempty_bricks(vol, table, jnp.float32, tol)[0]))
+        ne = float(jnp.mean(internals.skipping.nonempty_bricks(vol, table, jnp.float32, tol)[0]))
         lines.append(f"| {tol:g} | {tt:.3f} | {t_plain / tt:.2f}x | "
                      f"{float(jnp.max(jnp.abs(img - ref))):.1e} | {ne:.3f} |")
         print(lines[-1], flush=True)
@@ -278,7 +277,7 @@ def tile_sizes(vol, cam, n_slices, repeats, lines, tf, tname, default):
         lines.append(f"| {ts or 'one tile'} | {t:.3f} | {t_plain / t:.2f}x | {pairs:.3f} |")
         print(lines[-1], flush=True)
     lines += ["", "Smaller tiles skip more (fewer active pairs). The active tiles of a chunk run "
-              "in batches (render._scheduled_tiles), so a small tile costs no kernel launches "
+              "in batches (render.scheduled_tiles), so a small tile costs no kernel launches "
               "of its own; what grows is the frustum's corner grid, (1 + 1/t)^2 samples per "
               "pixel for a t-px tile. (Before the batches, one tile's chunks ran after another "
               "and 32-px tiles took 1.9x the time of 64-px ones without skipping.)", ""]
@@ -325,7 +324,6 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
               "| checkpoint chunk | forward (s) | gradient (s) | gradient / forward "
               "| XLA temp buffers of the gradient (GB) | gradient, scalar scatter-adds (s) "
               "| row / scalar |", "|---|---|---|---|---|---|---|"]
-    integrals = sys.modules["jaxvr.integrals"]
     for chunk in (4, 16):
         def loss(tf, vol, chunk=chunk):
             return jnp.sum(jaxvr.render(vol, tf, cam, method="frustum", n_slices=n_slices,
@@ -338,15 +336,15 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
         temp = getattr(mem, "temp_size_in_bytes", float("nan")) / 1e9
         # the same gradient traced with scalar tangent reads (patched while it is timed; the
         # caches cleared so that no jaxpr traced with the other reads is reused, either way)
-        # (`_scalar_reads`: the same reads without the derivative rule)
+        # (`scalar_reads`: the same reads without the derivative rule)
         grad_s = jax.jit(jax.grad(loss))
-        scalar = lambda arr, idx: integrals._scalar_reads(arr, tuple(idx))  # noqa: E731
-        with patched(integrals, _gather_planes=scalar):
+        scalar = lambda arr, idx: integrals.scalar_reads(arr, tuple(idx))  # noqa: E731
+        with patched(integrals, gather_planes=scalar):
             ts, _ = best_time(lambda grad_s=grad_s: grad_s(tf, vol), repeats)
         lines.append(f"| {chunk} | {tf_:.3f} | {tg:.3f} | {tg / tf_:.2f} | {temp:.2f} | "
                      f"{ts:.3f} | {tg / ts:.2f} |")
         print(lines[-1], flush=True)
-    lines += ["", "Derivatives read the tables by whole rows (`integrals._gather_planes`, "
+    lines += ["", "Derivatives read the tables by whole rows (`integrals.gather_planes`, "
               "through a `custom_jvp`), so the backward scatter-adds one row per read; the last "
               "columns time the same gradient with scalar tangent reads, one scatter-add per "
               "channel.", ""]
@@ -355,7 +353,7 @@ def gradients(vol, tf, cam, n_slices, repeats, lines):
 def variants(res, n_slices, repeats, lines):
     """Table 1's scene with each way of cutting the image: time, compile time, ratio to the
     default and the max abs image difference from it (the cuts change no result)."""
-    r = sys.modules["jaxvr.render"]
+    r = internals.tiling
     vol, tf, cam, name = table1_scene(res)
     auto = r.auto_tile((res, res))
     lines += [f"### Variants: how the image is cut, {n_slices} slices at {res}^2, 2-D TF, "
@@ -363,37 +361,33 @@ def variants(res, n_slices, repeats, lines):
               "| method | variant | time per frame (s) | compile (s) | ratio to default "
               "| max diff |", "|---|---|---|---|---|---|"]
     for m in ("post", "frustum"):
-        cases = (  # (label, render keywords, render module constants patched while traced)
-            (f"skipping, {auto}-px tiles (default)", {}, {}),
-            (f"skipping, {auto}-px tiles, batches of {r.BATCH_PIXELS} px only", {},
-             {"BIG_BATCHES": dict.fromkeys(jaxvr.METHODS, 1)}),
-            (f"skipping, {auto}-px tiles, batches of {16 * r.BATCH_PIXELS} px", {},
-             {"BATCH_PIXELS": 16 * r.BATCH_PIXELS,
-              "BIG_BATCHES": dict.fromkeys(jaxvr.METHODS, 1)}),
-            ("skipping, 128-px tiles", {"tile": 128}, {}),
+        cases = (  # (label, render keywords: the fields of its jaxvr.Schedule)
+            (f"skipping, {auto}-px tiles (default)", {}),
+            (f"skipping, {auto}-px tiles, batches of {r.BATCH_PIXELS} px only",
+             {"big_batches": 1}),
+            (f"skipping, {auto}-px tiles, batches of {16 * r.BATCH_PIXELS} px",
+             {"batch_pixels": 16 * r.BATCH_PIXELS, "big_batches": 1}),
+            ("skipping, 128-px tiles", {"tile": 128}),
             (f"one tile in bands of {r.BAND_PIXELS[m]} px (tile=None"
              + ("; one band at this size)" if res * res <= r.BAND_PIXELS[m] else ")"),
-             {"tile": None}, {}),
-            ("one tile in one piece", {"tile": None},
-             {"BAND_PIXELS": dict.fromkeys(jaxvr.METHODS, res * res)}),
+             {"tile": None}),
+            ("one tile in one piece", {"tile": None, "band_pixels": res * res}),
         )
         base = t0 = None
-        for label, kw, consts in cases:
-            # the constants are read at trace time: `patched` clears the traces
-            with patched(r, **consts):
-                f = jax.jit(lambda vol, tf, m=m, kw=kw: jaxvr.render(vol, tf, cam, method=m,
-                                                                     n_slices=n_slices, **kw))
-                run, comp = best_time(lambda f=f: f(vol, tf), repeats)
-                img = np.asarray(f(vol, tf))
+        for label, kw in cases:
+            f = jax.jit(lambda vol, tf, m=m, kw=kw: jaxvr.render(vol, tf, cam, method=m,
+                                                                 n_slices=n_slices, **kw))
+            run, comp = best_time(lambda f=f: f(vol, tf), repeats)
+            img = np.asarray(f(vol, tf))
             if base is None:
                 base, t0 = img, run
             lines.append(f"| {m} | {label} | {run:.4f} | {comp:.1f} | {run / t0:.2f} | "
                          f"{float(np.max(np.abs(img - base))):.1e} |")
             print(lines[-1], flush=True)
     lines += ["", "`render` skips empty space in `auto_tile` tiles, the active tiles of a chunk "
-              "in batches of `render.BATCH_PIXELS` pixels (post first in batches "
-              "`render.BIG_BATCHES` times larger), and renders an image with `tile=None` in "
-              "bands of `render.BAND_PIXELS`: these constants were chosen on a 2-core CPU.", ""]
+              "in batches of `tiling.BATCH_PIXELS` pixels (post first in batches "
+              "`tiling.BIG_BATCHES` times larger), and renders an image with `tile=None` in "
+              "bands of `tiling.BAND_PIXELS`: these constants were chosen on a 2-core CPU.", ""]
 
 
 def granularity(res, n_slices, rounds, lines):
@@ -401,9 +395,8 @@ def granularity(res, n_slices, rounds, lines):
     `DEFAULT_CHUNK["view"]`-slice chunks) against the one before 37f28e9 (32-px tiles at 512^2,
     16-slice chunks), the three methods in alternated rounds (each round renders every case
     once, so that the machine's load falls on all alike): medians, ratios, max abs diff."""
-    r = sys.modules["jaxvr.render"]
     vol, tf, cam, name = table1_scene(res)
-    auto, chunk = r.auto_tile((res, res)), r.DEFAULT_CHUNK["view"]
+    auto, chunk = internals.tiling.auto_tile((res, res)), internals.tiling.DEFAULT_CHUNK["view"]
     old = {"tile": max(16, round(res / 16)), "chunk": 16}
     lines += [f"### Skipping granularity: {n_slices} slices at {res}^2, 2-D TF, {name}, "
               f"medians of {rounds} alternated rounds", "",

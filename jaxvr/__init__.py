@@ -3,7 +3,9 @@
 The public API is this flat namespace; see the README for a tour.
 """
 
-from . import datasets, io, views
+from . import compile_cache, datasets, io, metrics, views
+from ._render import METHODS, Integration, Phong, Schedule, render
+from ._slicing import slice_depths
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 
 # the attribute `jaxvr.fit` is the function; the subpackage's other names import from it
@@ -26,7 +28,6 @@ from .preintegrate import (
     preintegrate_box,
 )
 from .reference import render_reference
-from .render import METHODS, Phong, render, slice_depths
 from .sharding import device_mesh, render_sharded
 from .tf import (
     AbstractTF,
@@ -52,9 +53,13 @@ __all__ = [
     "Sparsity",
     "TotalVariation",
     "Phong",
+    "Integration",
+    "Schedule",
     "Volume",
     "camera_at",
+    "compile_cache",
     "datasets",
+    "metrics",
     "io",
     "load_tf",
     "save_tf",

@@ -15,6 +15,8 @@ import os
 import sys
 import time
 
+from jaxvr import compile_cache
+
 
 def _info(_args) -> int:
     import jax
@@ -357,6 +359,9 @@ def _report(run_dir) -> int:
 def main(argv=None) -> int:
     """Entry point of the `jaxvr` console script; `argv` defaults to `sys.argv[1:]`."""
     parser = argparse.ArgumentParser(prog="jaxvr", description=__doc__.splitlines()[0])
+    parser.add_argument("--compile-cache", metavar="DIR|off", default=None,
+                        help="keep compiled programs in DIR between runs, or 'off' (default: "
+                        f"${compile_cache.ENV}, else ~/.cache/jaxvr/xla)")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("info", help="versions and devices").set_defaults(func=_info)
     rr = sub.add_parser("run", help="run an experiment config (see docs/runner.md)")
@@ -429,7 +434,7 @@ def main(argv=None) -> int:
     r.add_argument("--volume", metavar="PATH", help="your volume (as for `jaxvr fit`); needs "
                    "--tf and --cameras")
     r.add_argument("--tf", metavar="FILE", help="a TF file (jaxvr's .tf.json, from `jaxvr fit` "
-                   "or tf.save)")
+                   "or jaxvr.save_tf)")
     r.add_argument("--cameras", metavar="FILE", help="cameras file (VTK/ParaView JSON or "
                    "transforms.json): one image per camera, named as the file names them")
     r.add_argument("--scene", choices=RENDER_SCENES, default=None,
@@ -444,6 +449,7 @@ def main(argv=None) -> int:
     r.add_argument("--out", default="out", help="output directory (default: out)")
     r.set_defaults(func=_render)
     args = parser.parse_args(argv)
+    compile_cache.enable(args.compile_cache)
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -32,6 +32,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .tf._base import AbstractTF, TFTable
+from .tf.surfaceness import Surfaceness
 
 LOOKUPS = ("linear", "nearest")
 
@@ -132,13 +133,13 @@ def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
     t = tf.table() if isinstance(tf, AbstractTF) else tf
     if not isinstance(t, TFTable):
         raise ValueError(f"tf must be a transfer function or a TFTable, got {type(tf).__name__}")
-    prefix, scale = _prefix_tables(t.tau, t.tau_c)
+    prefix, scale = prefix_tables(t.tau, t.tau_c)
     return IntegralTable(prefix, scale, t.domain, t.shape,
                          constant_colour=_has_constant_colour(t.tau, t.tau_c))
 
 
 @jax.jit
-def _prefix_tables(tau, tau_c):
+def prefix_tables(tau, tau_c):
     """The `2^F` prefix tables of `(tau, tau*c)` and the extinction scale `max(tau)` (1 where
     all zero). Jitted: called eagerly (a TF handed to `render` outside `jit`), the pairwise
     prefix sums dispatched op by op took 1.7 ms for a 64-bin 1-D table and 8 ms for 64^2 bins,
@@ -171,8 +172,32 @@ def _has_constant_colour(tau, tau_c, rtol: float = 1e-6) -> bool:
     return bool(err <= rtol * max(float(np.max(np.abs(tau_c))), 1e-300))
 
 
-def _as_table(tf) -> IntegralTable:
-    return tf if isinstance(tf, IntegralTable) else integral_table(tf)
+def as_integral_table(tf) -> IntegralTable:
+    """`tf` (a TF module, a `TFTable` or an `IntegralTable`) as an `IntegralTable`; a
+    `ValueError` naming `tf` for anything else."""
+    if isinstance(tf, IntegralTable):
+        return tf
+    if isinstance(tf, (AbstractTF, TFTable)):
+        return integral_table(tf)
+    raise ValueError(f"tf must be a transfer function, TFTable or IntegralTable, got "
+                     f"{type(tf).__name__}")
+
+
+def check_fields(volume, table, surfaceness) -> None:
+    """`ValueError` unless the integral table (or TF) and `surfaceness` (a `Surfaceness` or
+    None) have as many fields as `volume` (the one rule for `render`, `render_reference` and
+    `fit`)."""
+    if table.ndim != volume.n_fields:
+        raise ValueError(f"tf has {table.ndim} dimensions but the volume has "
+                         f"{volume.n_fields} fields")
+    if surfaceness is None:
+        return
+    if not isinstance(surfaceness, Surfaceness):
+        raise ValueError(f"surfaceness must be a jaxvr.Surfaceness or None, got "
+                         f"{type(surfaceness).__name__}")
+    if surfaceness.ndim != volume.n_fields:
+        raise ValueError(f"surfaceness has {surfaceness.ndim} fields, the volume "
+                         f"{volume.n_fields}")
 
 
 def _gather(arr: Array, idx: list) -> Array:
@@ -180,7 +205,7 @@ def _gather(arr: Array, idx: list) -> Array:
     return arr[tuple(idx)]
 
 
-def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
+def gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     """The channels of `arr[idx_1, ..., idx_F, :]` as separate arrays, one scalar gather per
     channel: the renderer keeps channels apart, since XLA on CPU computes with a channel-last
     `(..., 4)` array and its broadcasts several times slower than with four separate planes; and
@@ -194,20 +219,20 @@ def _gather_planes(arr: Array, idx: list) -> tuple[Array, ...]:
     return _gather_planes_rows(arr, tuple(idx))
 
 
-def _scalar_reads(arr: Array, idx: tuple) -> tuple[Array, ...]:
+def scalar_reads(arr: Array, idx: tuple) -> tuple[Array, ...]:
     """`arr[idx_1, ..., idx_F, c]` for each channel `c`: `C` arrays `(...)`, one scalar gather
     each (differentiated as such when called directly)."""
     return tuple(arr[..., c][idx] for c in range(arr.shape[-1]))
 
 
-_gather_planes_rows = jax.custom_jvp(_scalar_reads)
+_gather_planes_rows = jax.custom_jvp(scalar_reads)
 
 
 @_gather_planes_rows.defjvp
 def _gather_planes_rows_jvp(primals, tangents):
     arr, idx = primals
     rows = tangents[0][idx]  # (..., C): one row gather, transposed to one row scatter-add
-    return _scalar_reads(arr, idx), tuple(rows[..., c] for c in range(arr.shape[-1]))
+    return scalar_reads(arr, idx), tuple(rows[..., c] for c in range(arr.shape[-1]))
 
 
 def _axpy(out, w, planes):
@@ -275,7 +300,7 @@ def box_integral(
 def _box_in_bins(tf, s_lo, s_hi, lookup: str):
     """The integral table of `tf` and the box corners in bin coordinates (lists of F arrays
     `(...)`), after `check_box` (shared by the box functions)."""
-    table = _as_table(tf)
+    table = as_integral_table(tf)
     check_box(table, s_lo, s_hi, lookup)
     return table, table.to_bin_planes(s_lo), table.to_bin_planes(s_hi)
 
@@ -366,7 +391,7 @@ def _box_mean_nearest(table: IntegralTable, ulo: list, uhi: list, min_texel: boo
         vol = vol * w
 
     def corner(c):
-        return _gather_planes(table.sat[..., :channels], [x.astype(jnp.int32) for x in c])
+        return gather_planes(table.sat[..., :channels], [x.astype(jnp.int32) for x in c])
 
     total = _inclusion_exclusion(corner, lo, hi, f)
     zero = vol == 0
@@ -428,7 +453,7 @@ def _box_mean_linear(table: IntegralTable, ulo: list, uhi: list, channels: int =
                     hi = signs[span_axes.index(a)]
                     ix.append(i1 if hi else i0 + 1)
                     sign = sign if hi else -sign
-            val = _axpy(val, float(sign), _gather_planes(arr, ix))
+            val = _axpy(val, float(sign), gather_planes(arr, ix))
         out = _axpy(out, w, val)
     return out
 
@@ -440,7 +465,7 @@ def point_value(
     (`"nearest"`, the piecewise-constant TF itself) or multilinear interpolation between bin
     centres (`"linear"`, post-classification with a filtered lookup table). Clamped outside the
     domain."""
-    table = _as_table(tf)
+    table = as_integral_table(tf)
     _check_points(table, s, "s")
     if interpolation not in ("nearest", "linear"):
         raise ValueError(f"interpolation must be 'nearest' or 'linear', got {interpolation!r}")
@@ -456,7 +481,7 @@ def point_value_planes(table: IntegralTable, u: list, *, interpolation: str = "n
     if interpolation == "nearest":
         idx = [jnp.clip(jnp.floor(x), 0, r - 1).astype(jnp.int32)
                for x, r in zip(u, table.shape, strict=True)]
-        return _gather_planes(table.table[..., :channels], idx)
+        return gather_planes(table.table[..., :channels], idx)
     # bin centres sit at u = i + 1/2: interpolate the bin table at u - 1/2 (clamped at the ends)
     f = table.ndim
     i0, t = [], []
@@ -472,5 +497,5 @@ def point_value_planes(table: IntegralTable, u: list, *, interpolation: str = "n
         for a, c in enumerate(corner):
             w = w * (t[a] if c else 1.0 - t[a])
             idx.append(jnp.minimum(i0[a] + c, table.shape[a] - 1))
-        out = _axpy(out, w, _gather_planes(table.table[..., :channels], idx))
+        out = _axpy(out, w, gather_planes(table.table[..., :channels], idx))
     return out

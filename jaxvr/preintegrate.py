@@ -31,7 +31,7 @@ from . import _checks
 from ._numerics import attenuated_length, opacity_from_depth, ratio
 from .integrals import (
     IntegralTable,
-    _as_table,
+    as_integral_table,
     box_mean_planes,
     check_box,
 )
@@ -78,7 +78,7 @@ def _check_values(table, s_a, s_b, lookup, names):
     return s_a, s_b
 
 
-def _check_eps(eps):
+def check_eps(eps):
     """`eps` checked (finite, >= 0) and returned as given: an array stays a dynamic argument."""
     if not _checks.is_tracer(eps):
         _checks.real(eps, "eps", lo=0)
@@ -181,10 +181,10 @@ def preintegrate_box(
     Returns premultiplied `rgb` `(..., 3)` and `alpha` `(...)`.
     """
     _check_formula(formula, ("kraus", "engel"))
-    table = _as_table(tf)
+    table = as_integral_table(tf)
     s_min, s_max = _check_values(table, s_min, s_max, lookup, ("s_min", "s_max"))
     d = _check_length(d, np.broadcast_shapes(s_min.shape, s_max.shape)[:-1])
-    return _preintegrate_box(table, s_min, s_max, d, formula=formula, eps=_check_eps(eps),
+    return _preintegrate_box(table, s_min, s_max, d, formula=formula, eps=check_eps(eps),
                              lookup=lookup, min_texel=min_texel, surfaceness=surfaceness,
                              gradient=gradient)
 
@@ -253,12 +253,12 @@ def preintegrate(
     gradient magnitudes) apply paper Eq. 9-10.
     """
     _check_formula(formula)
-    table = _as_table(tf)
+    table = as_integral_table(tf)
     s_front, s_back = _check_values(table, s_front, s_back, lookup, ("s_front", "s_back"))
     if s_front.shape != s_back.shape:
         raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
     d = _check_length(d, s_front.shape[:-1])
-    return _preintegrate(table, s_front, s_back, d, formula=formula, eps=_check_eps(eps),
+    return _preintegrate(table, s_front, s_back, d, formula=formula, eps=check_eps(eps),
                          lookup=lookup, min_texel=min_texel, surfaceness=surfaceness,
                          gradient=gradient)
 
@@ -275,7 +275,7 @@ def _preintegrate(table, s_front, s_back, d, *, formula, eps, lookup, min_texel,
     dt = table.table.dtype
     d_eff = _optical_scale(d, 0.5 * (s_front + s_back), surfaceness, gradient, dt)
     d_eff = jnp.broadcast_to(d_eff, s_front.shape[:-1])
-    return _exact_segment(table, s_front, s_back, d_eff)
+    return exact_segment_unchecked(table, s_front, s_back, d_eff)
 
 
 def exact_segment(
@@ -300,18 +300,18 @@ def exact_segment(
     only if no segment crosses more than `max_cuts` boundaries on any axis: the caller
     guarantees that (the reference renderer bounds it from the data's largest gradient).
     """
-    table = _as_table(tf)
+    table = as_integral_table(tf)
     s_front, s_back = _check_values(table, s_front, s_back, "linear", ("s_front", "s_back"))
     if s_front.shape != s_back.shape:
         raise ValueError(f"s_front {s_front.shape} and s_back {s_back.shape} must have one shape")
     d = _check_length(d, s_front.shape[:-1])
     if max_cuts is not None:
         max_cuts = _checks.count(max_cuts, "max_cuts")
-    return _exact_segment(table, s_front, s_back, d, max_cuts=max_cuts)
+    return exact_segment_unchecked(table, s_front, s_back, d, max_cuts=max_cuts)
 
 
 @eqx.filter_jit
-def _exact_segment(table, s_front, s_back, d, *, max_cuts=None):
+def exact_segment_unchecked(table, s_front, s_back, d, *, max_cuts=None):
     ua, ub = table.to_bins(s_front), table.to_bins(s_back)
     du = ub - ua
     cuts = []

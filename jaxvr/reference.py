@@ -3,7 +3,7 @@
 Each pixel is the average of `S x S` sub-pixel rays (area-averaged ground truth; `S = 1` gives
 the point-sampled one). Each ray is clipped exactly to the box of voxel centres, cut into steps
 no longer than `step`, and on each step the TF is integrated *exactly* (paper Eq. 1-2 in closed
-form for the piecewise-constant TF, `exact_segment`) between the trilinear samples at its ends,
+form for the piecewise-constant TF) between the trilinear samples at its ends,
 composited front to back. The only approximations are the linear interpolation of the data along
 each fine step (error O(step^2)) and the finite number of sub-pixel rays. Measured on a 17^3
 Marschner-Lobb test (tests/test_render.py): halving the step from h/32 to h/64 changes the image
@@ -21,11 +21,100 @@ import numpy as np
 
 from . import _checks
 from .camera import Camera
-from .integrals import IntegralTable
-from .preintegrate import _exact_segment
-from .render import _as_integral_table, _check_fields, _ray_box, bounding_sphere
+from .integrals import IntegralTable, check_fields
+from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
 from .volume import Volume
+
+# The ground truth shares no code with the renderer it judges (jaxvr.render and the modules it
+# uses): its ray clipping, its TF tables and its segment integral are its own, below, so that a
+# bug in one of the renderer's would not cancel out in every render-against-reference test.
+
+
+class _Bins(eqx.Module):
+    """A piecewise-constant TF as the reference reads it: `tau` `(R_1, ..., R_F)`, `tau_c`
+    `(R_1, ..., R_F, 3)` (premultiplied), over `domain` (static)."""
+
+    tau: jax.Array
+    tau_c: jax.Array
+    domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.tau.shape)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.domain)
+
+
+def _bins_of(tf) -> _Bins:
+    """The TF's bins, from a TF module, a `TFTable` or an `IntegralTable` (its bin table)."""
+    if isinstance(tf, AbstractTF):
+        tf = tf.table()
+    if isinstance(tf, TFTable):
+        return _Bins(jnp.asarray(tf.tau), jnp.asarray(tf.tau_c), tuple(tf.domain))
+    if isinstance(tf, IntegralTable):
+        return _Bins(tf.table[..., 0], tf.table[..., 1:], tuple(tf.domain))
+    raise ValueError(f"tf must be a transfer function, TFTable or IntegralTable, got "
+                     f"{type(tf).__name__}")
+
+
+def _clip_to_box(origin, direction, lo, hi):
+    """Ray parameters `(t_enter, t_leave)` `(...)` of rays `origin + t direction` `(..., 3)` in
+    the closed box `[lo, hi]` (Kay-Kajiya slabs; `t_enter >= t_leave` where a ray misses). A
+    ray parallel to a slab is inside it for every t, or for none."""
+    shape = (1,) * (origin.ndim - 1) + (3,)
+    lo, hi = (jnp.asarray(b, origin.dtype).reshape(shape) for b in (lo, hi))
+    parallel = direction == 0
+    inv = 1.0 / jnp.where(parallel, 1.0, direction)
+    t_lo, t_hi = (lo - origin) * inv, (hi - origin) * inv
+    within = (origin >= lo) & (origin <= hi)
+    enter = jnp.where(parallel, jnp.where(within, -jnp.inf, jnp.inf), jnp.minimum(t_lo, t_hi))
+    leave = jnp.where(parallel, jnp.where(within, jnp.inf, -jnp.inf), jnp.maximum(t_lo, t_hi))
+    return jnp.max(enter, axis=-1), jnp.min(leave, axis=-1)
+
+
+def _segment(bins: _Bins, s_a, s_b, length, max_cuts: int):
+    """Paper Eq. 1-2 in closed form along the segment from values `s_a` to `s_b` `(..., F)`
+    (linear between them) of world length `length` `(...)`: premultiplied `(rgb (..., 3),
+    alpha (...))`. The segment is cut where any field crosses an interior bin edge (the first
+    `max_cuts` above its lower end per field, enough by `_max_cuts`); on each piece the TF is
+    constant and the piece composites exactly. Values outside the domain take the edge bins."""
+    cuts = [jnp.zeros(s_a.shape[:-1] + (1,)), jnp.ones(s_a.shape[:-1] + (1,))]
+    u_a, u_b = [], []
+    for f, ((lo, hi), r) in enumerate(zip(bins.domain, bins.shape, strict=True)):
+        a = (s_a[..., f] - lo) * (r / (hi - lo))
+        b = (s_b[..., f] - lo) * (r / (hi - lo))
+        u_a.append(a)
+        u_b.append(b)
+        n = min(max_cuts, r - 1)
+        if n < 1:
+            continue
+        k = jnp.arange(float(n)).reshape((1,) * a.ndim + (n,))
+        if n == r - 1:
+            edge = 1.0 + k
+        else:
+            edge = jnp.floor(jnp.minimum(a, b))[..., None] + 1.0 + k
+        span = (b - a)[..., None]
+        moving = span != 0
+        w = (edge - a[..., None]) / jnp.where(moving, span, 1.0)
+        keep = moving & (w > 0) & (w < 1) & (edge >= 1) & (edge <= r - 1)
+        cuts.append(jnp.where(keep, w, 1.0))
+    w = jnp.sort(jnp.concatenate(cuts, axis=-1), axis=-1)
+    piece = jnp.diff(w, axis=-1)  # (..., P)
+    centre = 0.5 * (w[..., 1:] + w[..., :-1])
+    index = tuple(
+        jnp.clip(jnp.floor(a[..., None] + centre * (b - a)[..., None]), 0, r - 1).astype(int)
+        for a, b, r in zip(u_a, u_b, bins.shape, strict=True))
+    tau, tau_c = bins.tau[index], bins.tau_c[index]  # (..., P), (..., P, 3)
+    piece_len = length[..., None] * piece
+    depth = tau * piece_len
+    # emission of a piece: tau c l (1 - e^-x) / x, x -> 0: tau c l
+    grow = jnp.where(depth > 0, -jnp.expm1(-depth) / jnp.where(depth > 0, depth, 1.0), 1.0)
+    before = jnp.cumsum(depth, axis=-1) - depth
+    rgb = jnp.sum(tau_c * (piece_len * grow * jnp.exp(-before))[..., None], axis=-2)
+    return rgb, -jnp.expm1(-jnp.sum(depth, axis=-1))
 
 
 def _subpixel_rays(camera: Camera, s: int, dt):
@@ -50,12 +139,12 @@ def _subpixel_rays(camera: Camera, s: int, dt):
 
 
 @eqx.filter_jit
-def _reference_impl(volume: Volume, table: IntegralTable, camera: Camera, n_steps: int, s: int,
+def _reference_impl(volume: Volume, bins: _Bins, camera: Camera, n_steps: int, s: int,
                     surfaceness, grad_volume, max_cuts):
     dt = jnp.float64
     origin, direction = _subpixel_rays(camera, s, dt)
     lo, hi = volume.bounds
-    t_in, t_out = _ray_box(origin, direction, lo, hi)
+    t_in, t_out = _clip_to_box(origin, direction, lo, hi)
     if camera.projection == "perspective":
         t_in = jnp.maximum(t_in, 0.0)
     hit = t_out > t_in
@@ -77,7 +166,7 @@ def _reference_impl(volume: Volume, table: IntegralTable, camera: Camera, n_step
             t_mid = t - 0.5 * h
             gmag = grad_volume.sample(origin + t_mid[..., None] * direction)
             d = seg_len * surfaceness.extinction_scale(0.5 * (prev + cur), gmag)
-        rgb, alpha = _exact_segment(table, prev, cur, d, max_cuts=max_cuts)
+        rgb, alpha = _segment(bins, prev, cur, d, max_cuts)
         seg = jnp.concatenate([rgb, alpha[..., None]], axis=-1)
         return (acc + (1.0 - acc[..., 3:]) * seg, cur), None
 
@@ -87,7 +176,7 @@ def _reference_impl(volume: Volume, table: IntegralTable, camera: Camera, n_step
     return acc.reshape(hh, s, ww, s, 4).mean(axis=(1, 3))
 
 
-def _max_cuts(volume: Volume, table: IntegralTable, step: float) -> int:
+def _max_cuts(volume: Volume, bins: _Bins, step: float) -> int:
     """A bound on the bin boundaries one step can cross on any TF axis.
 
     Along a ray the trilinear interpolant changes by at most `step * sum_a max|d f / d x_a|`,
@@ -96,7 +185,7 @@ def _max_cuts(volume: Volume, table: IntegralTable, step: float) -> int:
     """
     f = np.asarray(volume.fields, np.float64)
     worst = 0
-    for k, ((lo, hi), r) in enumerate(zip(table.domain, table.shape, strict=True)):
+    for k, ((lo, hi), r) in enumerate(zip(bins.domain, bins.shape, strict=True)):
         slope = sum(float(np.max(np.abs(np.diff(f[k], axis=ax)), initial=0.0)) / sp
                     for ax, sp in zip((2, 1, 0), volume.spacing, strict=True))
         worst = max(worst, int(math.ceil(step * slope * r / (hi - lo))) + 1)
@@ -130,22 +219,22 @@ def render_reference(
     if step is None:
         step = float(min(volume.spacing)) / 16
     step = _checks.real(step, "step", lo=0, lo_open=True)
-    table0 = _as_integral_table(tf)
-    _check_fields(volume, table0, surfaceness)
-    _, radius = bounding_sphere(volume)
-    n_steps = max(1, int(math.ceil(2 * radius / step)))
-    max_cuts = _max_cuts(volume, table0, step)
+    bins0 = _bins_of(tf)
+    check_fields(volume, bins0, surfaceness)
+    lo, hi = (np.asarray(b, np.float64) for b in volume.bounds)
+    n_steps = max(1, int(math.ceil(float(np.linalg.norm(hi - lo)) / step)))
+    max_cuts = _max_cuts(volume, bins0, step)
     with jax.enable_x64(True):
         to64 = lambda x: x.astype(jnp.float64) if eqx.is_inexact_array(x) else x  # noqa: E731
         vol64 = jax.tree_util.tree_map(to64, volume)
-        table = jax.tree_util.tree_map(to64, _as_integral_table(tf))
+        bins = jax.tree_util.tree_map(to64, bins0)
         cam64 = jax.tree_util.tree_map(to64, camera)
         surf64 = None if surfaceness is None else jax.tree_util.tree_map(to64, surfaceness)
         grad_volume = None
         if surfaceness is not None:
             grads = [np.asarray(vol64.gradient_magnitude(field=f)) for f in range(vol64.n_fields)]
             grad_volume = Volume(np.stack(grads), spacing=vol64.spacing, origin=vol64.origin)
-        return np.asarray(_reference_impl(vol64, table, cam64, n_steps, s, surf64, grad_volume,
+        return np.asarray(_reference_impl(vol64, bins, cam64, n_steps, s, surf64, grad_volume,
                                           max_cuts))
 
 

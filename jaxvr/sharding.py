@@ -58,7 +58,6 @@ devices to try the splits with.
 """
 
 import dataclasses
-import inspect
 import math
 
 import equinox as eqx
@@ -67,15 +66,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
+from ._render import INTEGRATION_OPTIONS, SCHEDULE_OPTIONS, render, render_values
+from ._slicing import resolve_depths
+from ._tiling import resolve_tile
 from .camera import Camera
-from .render import render, resolve_depths, resolve_tile
 from .volume import Volume
 
 AXIS = "devices"
 SPLITS = ("auto", "views", "tiles")
-# render's own defaults, read from its signature so that the tiles split follows them
-_RENDER_DEFAULTS = {k: p.default for k, p in inspect.signature(render).parameters.items()
-                    if p.default is not inspect.Parameter.empty}
 
 
 def device_mesh(*, devices=None) -> Mesh:
@@ -294,6 +292,12 @@ def render_sharded(
     for k in ("volume", "tf", "camera", "cameras"):
         if k in render_kwargs:
             raise ValueError(f"render_sharded got {k!r} twice: pass it positionally only")
+    # the options as render's two values, so that the split reads them in one place
+    options = {k: render_kwargs.pop(k) for k in list(render_kwargs)
+               if k in INTEGRATION_OPTIONS + SCHEDULE_OPTIONS}
+    integration, schedule = render_values(render_kwargs.pop("integration", None),
+                                          render_kwargs.pop("schedule", None), **options)
+    render_kwargs.update(integration=integration, schedule=schedule)
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     mesh = device_mesh(devices=devices)
@@ -305,7 +309,7 @@ def render_sharded(
         if split == "views":
             raise ValueError("grid applies to split='tiles' (or 'auto'), not split='views'")
         split = "tiles"
-    early = float(render_kwargs.get("early_termination", 0.0))
+    early = schedule.early_termination
     view_slicing = render_kwargs.get("slicing", "view") == "view"
     requested = split
     if split == "auto":
@@ -350,13 +354,13 @@ def render_sharded(
         raise ValueError(f"grid {grid} has more tiles than the {h} x {w} image has pixels "
                          f"along an axis")
     th, tw = -(-h // gy), -(-w // gx)
-    tile = resolve_tile(kw.get("tile", _RENDER_DEFAULTS["tile"]), (h, w))  # the full view's
+    tile = resolve_tile(schedule.tile, (h, w))  # the full view's
     full_ts = max(h, w) if tile is None else min(tile, max(h, w))
-    kw["tile"] = max(1, min(full_ts, th, tw))  # square tiles of the sub-image: no padding
-    if cams.projection == "perspective":
-        kw["skip_empty"] = False
-    skipping = bool(kw.get("skip_empty", _RENDER_DEFAULTS["skip_empty"])) or \
-        float(kw.get("early_termination", 0.0)) > 0
+    schedule = dataclasses.replace(
+        schedule, tile=max(1, min(full_ts, th, tw)),  # square tiles of the sub-image: no padding
+        skip_empty=schedule.skip_empty and cams.projection != "perspective")
+    kw["schedule"] = schedule
+    skipping = schedule.skipping
     n_items = -(-(n * gy * gx) // d) * d
     plan = _Plan(n, batched, "tiles", (gy, gx), (th, tw), n_items, skipping, replicate)
     return _render_sharded_impl((volume, tf, kw), cams, view_depths, mesh, plan)

@@ -13,7 +13,7 @@ scalar weights (and 2 slices with 2 weights between voxel slices) -- no gathers.
 intermediate image is then warped to the output pixels by one bilinear lookup per pixel (the
 only gather besides the TF lookups).
 
-Methods, formulas, lookups and TFs are those of the view-aligned renderer (`render._classify`);
+Methods, formulas, lookups and TFs are those of the view-aligned renderer (`_classify.classify`);
 a slab of intermediate pixel `(U, V)` between slices `k0` and `k1` has the exact length of its
 ray inside the box of voxel centres, `(min(k1, kb) - max(k0, ka))^+ / |v_k|` world units. The
 frustum of an intermediate pixel has its 8 corners at `(U +- 1/2m, V +- 1/2m)` on the two
@@ -35,7 +35,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental.layout import Layout, with_layout_constraint
 
+from ._classify import Integration, classify
+from ._march import march_chunk
 from ._numerics import select_clip, select_max, select_min
+from ._skipping import BRICK, nonempty_bricks
+from ._tiling import Schedule
 from .camera import Camera
 from .preintegrate import absolute_eps
 from .volume import Volume
@@ -172,8 +176,8 @@ def _inside_interval(start, slope, n):
     return lo, hi
 
 
-def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, eps, lookup,
-                 min_texel, chunk, skip_empty, early_termination):
+def _render_axis(volume, table, camera, layout, nonempty_k, *, method,
+                 integration: Integration, schedule: Schedule):
     """One orthographic camera looking along principal axis `layout[0]` (the shear-warp of
     Lacroute & Levoy 1994, module docstring): RGBA `(H, W, 4)`.
     `nonempty_k` `(B, 2)`: slice-coordinate ranges of the non-empty bricks along that axis
@@ -182,9 +186,10 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
     The slices run in chunks of `chunk` steps; a chunk touches only the window of the
     intermediate image that its slices project to (the slice's size plus the chunk's shear, not
     the whole sheared image: at 45 degrees half the pixels), samples from a zero-padded buffer
-    of the volume's slices (built once), and composites into that window."""
-    from .render import _classify, _march_chunk
-
+    of the volume's slices (built once), and composites into that window. `schedule` is
+    resolved (`Schedule.resolved`); its tile and band sizes do not apply here."""
+    chunk, skip_empty = schedule.chunk, schedule.skip_empty
+    early_termination = schedule.early_termination
     a, n_s, nu, nv, m, smax_i, smax_j = layout
     i_ax, j_ax = _INPLANE[a]
     dt = volume.dtype
@@ -242,7 +247,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
                          & (nonempty_k[None, :, 0] <= c_hi[:, None]), axis=1)
     else:
         active = jnp.ones((n_chunks,), bool)
-    eps_abs = absolute_eps(eps, table, dt)
+    eps_abs = absolute_eps(integration.eps, table, dt)
 
     # Static window and slab-buffer sizes. A chunk's samples lie between its first front and its
     # last `z_next`, (chunk + 1) steps apart; the window is the slices' footprint [-1, n] voxels
@@ -286,13 +291,12 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method, formula, 
 
         def colour(prev, cur, k0, k1):
             d = select_max(select_min(k1, kb_w) - select_max(k0, ka_w), 0.0) * unit
-            return _classify(table, prev, cur, d, None, method=method, formula=formula,
-                             eps=eps, eps_abs=eps_abs, lookup=lookup, min_texel=min_texel,
-                             surfaceness=None, shading=None)
+            return classify(table, prev, cur, d, None, method=method, integration=integration,
+                            eps_abs=eps_abs)
 
         prev0 = sample(front[0]) if method != "post" else jnp.zeros((1, 1, nf), dt)
         carry = (tuple(window(p) for p in acc), prev0, sample(z[0]))
-        out = _march_chunk(sample, colour, carry, (z, z_next, k0s, k1s, act), method=method,
+        out = march_chunk(sample, colour, carry, (z, z_next, k0s, k1s, act), method=method,
                            skip_empty=skip_empty, early_termination=early_termination,
                            counted=hit_w, keep_samples=False)[0]
         acc = tuple(jax.lax.dynamic_update_slice(p, o, (pi_, pj_))
@@ -332,13 +336,11 @@ def _bilinear_zero(img, u, w):
 def nonempty_slices(volume: Volume, table, dtype, tolerance: float = 0.0):
     """Slice-coordinate ranges `(B, 2)` of the bricks whose TF mass is not zero (empty bricks
     get `(+inf, -inf)`) along each world axis: a dict axis -> ranges. The bricks are classified
-    once (`render._nonempty_bricks`, with its `tolerance`), for every axis, in bricks of
-    `render.BRICK` (8^3) voxels: object-aligned slicing skips whole chunks of slices, not tiles,
+    once (`_skipping.nonempty_bricks`, with its `tolerance`), for every axis, in bricks of
+    `_skipping.BRICK` (8^3) voxels: object-aligned slicing skips whole chunks of slices, not tiles,
     and finer bricks only cost more to classify (Table 1's post m2 0.339 against 0.324 s with
     4^3, docs/per-sample.md)."""
-    from .render import BRICK, _nonempty_bricks
-
-    nonempty, box_lo, box_hi = _nonempty_bricks(volume, table, dtype, tolerance, BRICK)
+    nonempty, box_lo, box_hi = nonempty_bricks(volume, table, dtype, tolerance, BRICK)
     out = {}
     for axis in range(3):
         o, s = volume.origin[axis], volume.spacing[axis]
@@ -349,15 +351,18 @@ def nonempty_slices(volume: Volume, table, dtype, tolerance: float = 0.0):
     return out
 
 
-def render_object(volume, table, camera, layouts, **static):
+def render_object(volume, table, camera, layouts, *, method, integration: Integration,
+                  schedule: Schedule):
     """Object-aligned rendering of one orthographic camera: RGBA `(H, W, 4)`. With several
-    principal-axis `layouts` the axis is chosen at run time (`lax.switch`)."""
+    principal-axis `layouts` the axis is chosen at run time (`lax.switch`). `integration` has
+    no surfaceness or shading (there are no eye-space gradients); `schedule` is resolved."""
     dt = volume.dtype
-    tolerance = static.pop("empty_tolerance")
-    ranges = nonempty_slices(volume, table, dt, tolerance) if static["skip_empty"] else \
-        {a: jnp.zeros((1, 2), dt) for a in range(3)}
+    ranges = nonempty_slices(volume, table, dt, schedule.empty_tolerance) \
+        if schedule.skip_empty else {a: jnp.zeros((1, 2), dt) for a in range(3)}
     branches = [
-        (lambda cam, lay=lay: _render_axis(volume, table, cam, lay, ranges[lay[0]], **static))
+        (lambda cam, lay=lay: _render_axis(volume, table, cam, lay, ranges[lay[0]],
+                                           method=method, integration=integration,
+                                           schedule=schedule))
         for lay in layouts
     ]
     if len(branches) == 1:

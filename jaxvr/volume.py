@@ -142,7 +142,7 @@ def _gradient_magnitude(f: Array, spacing: tuple[float, float, float]) -> Array:
 
 
 @functools.partial(jax.jit, static_argnames=("origin", "spacing"))
-def _trilinear(
+def trilinear(
     fields: Array,
     p: Array,
     origin: tuple[float, float, float],
@@ -411,7 +411,7 @@ class Volume(eqx.Module):
         value at the nearest point of the box (use `inside` to mask). Computed in the volume's
         dtype (points are cast to it). Differentiable w.r.t. `fields` and `points`.
         """
-        return _trilinear(self.fields, self._check_points(points), self.origin, self.spacing)
+        return trilinear(self.fields, self._check_points(points), self.origin, self.spacing)
 
     def inside(self, points: ArrayLike) -> Bool[Array, "*batch"]:
         """Mask `(...)` of world points `(..., 3)` inside the box of voxel centres (inclusive)."""

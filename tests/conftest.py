@@ -3,12 +3,35 @@
 The one warning filtered (in pyproject.toml) is jaxopt's import-time DeprecationWarning.
 """
 
+import os
+import shutil
+import tempfile
+
 import jax
 import pytest
+
+from jaxvr import compile_cache
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+# One persistent compilation cache for the whole run, shared by the xdist workers and the
+# `jaxvr` subprocesses that tests start (through $JAXVR_COMPILE_CACHE), never the user's: the
+# controller makes it before the workers start, and removes it at the end.
+_CACHE_OWNER = "JAXVR_TEST_CACHE_OWNER"
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the controller (or the only process)
+        os.environ[compile_cache.ENV] = tempfile.mkdtemp(prefix="jaxvr-test-xla-")
+        os.environ[_CACHE_OWNER] = str(os.getpid())
+    compile_cache.enable(os.environ[compile_cache.ENV])
+
+
+def pytest_unconfigure(config):
+    if os.environ.get(_CACHE_OWNER) == str(os.getpid()):
+        shutil.rmtree(os.environ[compile_cache.ENV], ignore_errors=True)
 
 
 def _mapped_regions() -> int:

@@ -20,7 +20,7 @@ import pytest
 import jaxvr
 from jaxvr.fit import (
     CGLS,
-    FIT_RENDER_DEFAULTS,
+    FIT_SCHEDULE,
     SOLVERS,
     FitResult,
     Laplacian,
@@ -70,8 +70,8 @@ def problem():
     truth = ground_truth(g1)
     cams = jaxvr.orbit(N_VIEWS, radius=3.0, image_size=(SIZE, SIZE), width=2.4)
     vcams = held_out_cameras(N_VIEWS, SIZE)  # as many as training views: one compiled render
-    targets = np.asarray(jaxvr.render(vol, truth, cams, **RENDER, **FIT_RENDER_DEFAULTS))
-    vtargets = np.asarray(jaxvr.render(vol, truth, vcams, **RENDER, **FIT_RENDER_DEFAULTS))
+    targets = np.asarray(jaxvr.render(vol, truth, cams, **RENDER, schedule=FIT_SCHEDULE))
+    vtargets = np.asarray(jaxvr.render(vol, truth, vcams, **RENDER, schedule=FIT_SCHEDULE))
     domain = truth.domain
     return dict(vol=vol, truth=truth, cams=cams, vcams=vcams, targets=targets,
                 vtargets=vtargets, domain=domain)
@@ -394,7 +394,7 @@ def test_every_solver_takes_steps(solver):
     cams = jaxvr.orbit(2, radius=3.0, image_size=(6, 6), width=2.4)
     dom = [(0.0, 1.0), (0.0, 3.2)]
     truth = jaxvr.Grid.constant((4, 4), domain=dom, tau=2.0, color=(0.9, 0.5, 0.2))
-    tgt = np.asarray(jaxvr.render(vol, truth, cams, n_slices=8, **FIT_RENDER_DEFAULTS))
+    tgt = np.asarray(jaxvr.render(vol, truth, cams, n_slices=8, schedule=FIT_SCHEDULE))
     r = fit(vol, cams, tgt, jaxvr.Grid.constant((4, 4), domain=dom), solver=solver,
             max_steps=4, n_slices=8, progress=False)
     assert r.status in ("max_steps", "converged"), r.message
@@ -411,8 +411,8 @@ def test_recovery_32x32_grid_at_64px_reaches_40_db():
     render = dict(method="frustum", formula="kraus", n_slices=64)
     cams = jaxvr.orbit(8, radius=3.0, image_size=(64, 64), width=2.4)
     vcams = held_out_cameras(8, 64)
-    tgt = np.asarray(jaxvr.render(vol, truth, cams, **render, **FIT_RENDER_DEFAULTS))
-    vtgt = np.asarray(jaxvr.render(vol, truth, vcams, **render, **FIT_RENDER_DEFAULTS))
+    tgt = np.asarray(jaxvr.render(vol, truth, cams, **render, schedule=FIT_SCHEDULE))
+    vtgt = np.asarray(jaxvr.render(vol, truth, vcams, **render, schedule=FIT_SCHEDULE))
     r = fit(vol, cams, tgt, flat_start(truth.domain, bins=32), solver="bfgs", max_steps=150,
             validation=(vcams, vtgt), ground_truth_tf=truth, progress=False, **render)
     print("\n" + r.summary())

@@ -192,7 +192,7 @@ def test_bad_points_shape_raises():
 
 @pytest.mark.parametrize("shape", [(7, 4), (5, 3, 4)])
 def test_gather_planes_derivatives_match_plain_indexing(shape):
-    """`_gather_planes` (scalar reads forward, row reads in its derivative rule) has the value,
+    """`gather_planes` (scalar reads forward, row reads in its derivative rule) has the value,
     forward-mode and reverse-mode derivatives of plain per-channel indexing, repeated indices
     (scatter-adds that collide) included."""
     from jaxvr import integrals
@@ -211,7 +211,7 @@ def test_gather_planes_derivatives_match_plain_indexing(shape):
     def plain(a, ix):
         return tuple(a[..., c][tuple(ix)] for c in range(a.shape[-1]))
 
-    ours, ref = f(integrals._gather_planes), f(plain)
+    ours, ref = f(integrals.gather_planes), f(plain)
     v = jnp.asarray(rng.normal(size=shape), jnp.float64)
     assert_close(ours(arr), ref(arr), rtol=1e-14)
     assert_close(jax.jvp(ours, (arr,), (v,))[1], jax.jvp(ref, (arr,), (v,))[1], rtol=1e-13)

@@ -1,4 +1,4 @@
-"""The VTK peers (experiments/vtk_peer.py) against `render_reference`: the image VTK renders of
+"""The VTK peers (jaxvr/peers/vtk_mappers.py) against `render_reference`: the image VTK renders of
 the same scene, camera and TF matches the float64 ground truth, which is what proves the camera
 and TF mapping right (a wrong sample distance, opacity unit, scalar range, projection or row
 order each moves the RMSE by 0.05 or more at these sizes).
@@ -13,9 +13,6 @@ tolerance is that floor; the GPU mapper, set up by the same code, converges to t
 read-back limit.
 """
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -25,11 +22,7 @@ import jaxvr
 
 pytest.importorskip("vtk", reason="VTK peers need the optional extra: pip install -e '.[peers]'")
 
-_PATH = Path(__file__).resolve().parents[1] / "experiments" / "vtk_peer.py"
-_spec = importlib.util.spec_from_file_location("jaxvr_peer_vtk_peer", _PATH)
-vtk_peer = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(vtk_peer)
-sys.modules.setdefault("jaxvr_peer_vtk_peer", vtk_peer)
+from jaxvr.peers import vtk_mappers as vtk_peer  # noqa: E402  (after the importorskip)
 
 _why = vtk_peer.offscreen_unavailable()
 pytestmark = pytest.mark.skipif(_why is not None, reason=f"VTK cannot render offscreen: {_why}")

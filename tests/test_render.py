@@ -1,6 +1,5 @@
 """The slice renderer and the float64 reference renderer."""
 
-import sys
 
 import equinox as eqx
 import jax
@@ -9,14 +8,15 @@ import numpy as np
 import pytest
 
 import jaxvr
-from jaxvr import datasets
+from jaxvr import datasets, internals, render
 from jaxvr.camera import look_at, orbit, stack_cameras
+from jaxvr.internals import renderer
 from jaxvr.reference import render_reference
-from jaxvr.render import _TRACES, render
 
 from .helpers import assert_close, assert_finite, fd_jvp
 
 F64 = jnp.float64
+TRACES = renderer.TRACES  # the trace counter the retracing guards read
 
 
 def step_tf(n_bins=32, threshold=0.6, tau=8.0, dtype=F64):
@@ -231,18 +231,14 @@ def _image_grad_jvp(vol, tf, cam, target, v, **kw):
     pytest.param("post", None, 2, marks=pytest.mark.slow),
     pytest.param("frustum", None, 2, marks=pytest.mark.slow),
     ("frustum", 48, 3), ("post", 48, 3)])
-def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk,
-                                                              monkeypatch):
+def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk):
     # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.
     # the nonzero TF entries equal the one-tile render without skipping. 20 x 18 px in 4-px
-    # tiles (the last column padded); with 48 pixels per batch (3 tiles; a chunk size no other
-    # case traces, so it compiles afresh) and eighths in any image (here batches of one tile),
-    # full batches run beside the small ones, and for post big batches (BIG_BATCHES x 3 tiles)
-    # before them
-    if batch_pixels is not None:
-        monkeypatch.setattr(sys.modules["jaxvr.render"], "BATCH_PIXELS", batch_pixels)
-        monkeypatch.setattr(sys.modules["jaxvr.render"], "EIGHTHS_MIN_TILES", 1)
+    # tiles (the last column padded); with 48 pixels per batch (3 tiles) and eighths in any
+    # image (here batches of one tile), full batches run beside the small ones, and for post
+    # big batches (BIG_BATCHES x 3 tiles) before them
+    sizes = {} if batch_pixels is None else dict(batch_pixels=batch_pixels, eighths_min_tiles=1)
     vol = datasets.marschner_lobb(12, dtype=F64)
     rng = np.random.default_rng(5)
     tau = np.where(np.arange(16) >= 7, rng.uniform(0.5, 4, 16), 0.0)
@@ -256,7 +252,7 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
                                chunk=chunk, **kw)
 
     img0, g0, j0 = run(tile=None, skip_empty=False)
-    img1, g1, j1 = run(tile=4, skip_empty=True)
+    img1, g1, j1 = run(tile=4, skip_empty=True, **sizes)
     assert float(img0[..., 3].max()) > 0.3 and float(img0[..., 3].min()) == 0.0
     assert_close(img1, img0, atol=1e-12)
     nonzero = jnp.asarray(tau > 0)
@@ -270,7 +266,7 @@ def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixe
 # post's do, under -m slow
 @pytest.mark.parametrize("method", ["post", pytest.param("segment", marks=pytest.mark.slow),
                                     "frustum"])
-def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch):
+def test_bands_of_rows_give_the_one_piece_image_and_gradient(method):
     # without skipping, an image of more than BAND_PIXELS runs in bands of whole rows one after
     # another (frustum bands share their edge row of corners): 20 x 18 px in 3 bands of 7 rows
     # (the last one padded by a row) give the image, jvp and gradient of the one-piece render
@@ -283,21 +279,18 @@ def test_bands_of_rows_give_the_one_piece_image_and_gradient(method, monkeypatch
     target = jnp.asarray(rng.uniform(0, 0.5, (20, 18, 4)))
     v = jnp.asarray(rng.normal(size=16))
 
-    def run(band_pixels=None):  # read by render at each call, a static argument of its jit
-        if band_pixels is not None:
-            monkeypatch.setattr(sys.modules["jaxvr.render"], "BAND_PIXELS",
-                                dict.fromkeys(jaxvr.METHODS, band_pixels))
+    def run(band_pixels=None):  # a field of render's Schedule: a static argument of its jit
         return _image_grad_jvp(vol, tf, cam, target, v, method=method, chunk=3, tile=None,
-                               skip_empty=False)
+                               skip_empty=False, band_pixels=band_pixels)
 
     # one piece: render's own BAND_PIXELS exceed these 360 px. The scene, tile=None and chunk 3
     # are the scheduled-tiles test's reference, whose compiled programs this one reuses when
     # both run in one process
-    assert min(sys.modules["jaxvr.render"].BAND_PIXELS.values()) > 20 * 18
+    assert min(internals.tiling.BAND_PIXELS.values()) > 20 * 18
     img0, g0, j0 = run()
-    traces = _TRACES["render"]
+    traces = TRACES["render"]
     img1, g1, j1 = run(126)
-    assert _TRACES["render"] > traces  # a trace of its own (with the bands)
+    assert TRACES["render"] > traces  # a trace of its own (with the bands)
     assert float(img0[..., 3].max()) > 0.3
     assert_close(img1, img0, atol=1e-12)
     assert float(jnp.max(jnp.abs(g0))) > 0
@@ -398,13 +391,13 @@ def test_render_traces_once_per_configuration():
     cam = look_at((3, 1, 1), (0, 0, 0), image_size=(6, 6))
     cam2 = look_at((1, 3, 1), (0, 0, 0), image_size=(6, 6))
     render(vol, tf, cam, n_slices=9, method="segment")
-    before = _TRACES["render"]
+    before = TRACES["render"]
     tf2 = jaxvr.Grid(tf.raw_tau * 2, tf.raw_color, tf.domain, parameterization="bounded")
     render(vol, tf2, cam2, n_slices=9, method="segment")
     render(vol, tf, cam2, n_slices=9, method="segment")
-    assert _TRACES["render"] == before
+    assert TRACES["render"] == before
     render(vol, tf, cam, n_slices=10, method="segment")
-    assert _TRACES["render"] == before + 1
+    assert TRACES["render"] == before + 1
 
 
 # ------------------------------------------------------------------------------------------
@@ -632,11 +625,12 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
     assert float(plain[..., 3].max()) > 0.5
     assert_close(skipped, plain, atol=1e-6)
     # and something was skipped: some (tile, chunk) pairs see no non-empty brick
+    from jaxvr import slice_depths
+    from jaxvr._skipping import active_chunks
     from jaxvr.integrals import integral_table
-    from jaxvr.render import _active_chunks, slice_depths
 
     z = slice_depths(vol, cam, n_slices=40)
-    active = _active_chunks(vol, integral_table(tf), cam, 16, 3, 3, z[0:36:4], z[4:40:4],
+    active = active_chunks(vol, integral_table(tf), cam, 16, 3, 3, z[0:36:4], z[4:40:4],
                             jnp.float32)
     assert 0 < float(jnp.mean(active)) < 0.9
 
@@ -685,12 +679,12 @@ def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, formula, sl
     # a tolerance below the haze's whole-box depth keeps it: the image unchanged
     kept = np.asarray(render(vol, tf, cam, empty_tolerance=0.9 * haze * diag, **kw))
     np.testing.assert_allclose(kept, plain, atol=1e-6)
+    from jaxvr._skipping import nonempty_bricks
     from jaxvr.integrals import integral_table
-    from jaxvr.render import _nonempty_bricks
 
     table = integral_table(tf)
-    assert bool(jnp.all(_nonempty_bricks(vol, table, jnp.float32)[0]))
-    assert float(jnp.mean(_nonempty_bricks(vol, table, jnp.float32, t)[0])) < 0.9
+    assert bool(jnp.all(nonempty_bricks(vol, table, jnp.float32)[0]))
+    assert float(jnp.mean(nonempty_bricks(vol, table, jnp.float32, t)[0])) < 0.9
 
 
 def test_empty_tolerance_is_checked():
@@ -710,10 +704,10 @@ def test_empty_tolerance_is_checked():
 @pytest.mark.parametrize("shape", [(16, 16, 16), (9, 17, 33), (20, 7, 8), (2, 3, 2)])
 def test_brick_value_ranges_match_a_loop_over_the_bricks(shape, BRICK):  # noqa: N803
     # brick b covers voxels [e b, min(e b + e, n - 1)] per axis (overlapping by one voxel)
-    from jaxvr.render import _brick_ranges
+    from jaxvr._skipping import brick_ranges
 
     f = np.random.default_rng(sum(shape)).normal(size=(2, *shape)).astype(np.float32)
-    lo, hi, box_lo, box_hi = _brick_ranges(jaxvr.Volume(f, spacing=(0.5, 1.0, 2.0)), BRICK)
+    lo, hi, box_lo, box_hi = brick_ranges(jaxvr.Volume(f, spacing=(0.5, 1.0, 2.0)), BRICK)
     nb = [max(1, -(-(n - 1) // BRICK)) for n in shape]
     assert lo.shape == hi.shape == (2, *nb)
     for idx in np.ndindex(*nb):
@@ -728,7 +722,7 @@ def test_brick_value_ranges_match_a_loop_over_the_bricks(shape, BRICK):  # noqa:
 
 
 def test_bricks_are_fine_in_small_volumes_and_coarse_in_large_ones():
-    from jaxvr.render import brick_edge
+    from jaxvr._skipping import brick_edge
 
     assert brick_edge((27, 64, 64)) == 4  # the CT head /4: 7 x 16 x 16 bricks of 4^3
     assert brick_edge((54, 128, 128)) == 4  # /2: 14 x 32 x 32 = 14336
@@ -736,7 +730,7 @@ def test_bricks_are_fine_in_small_volumes_and_coarse_in_large_ones():
 
 
 def test_default_tile_follows_the_image_size_and_bad_tiles_are_refused():
-    from jaxvr.render import auto_tile
+    from jaxvr._tiling import auto_tile
 
     assert [auto_tile((n, n)) for n in (64, 256, 512, 1024, 2048)] == [16, 16, 16, 32, 64]
     assert auto_tile((300, 700)) == 22

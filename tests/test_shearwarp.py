@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 import jaxvr
-from jaxvr import datasets
+from jaxvr import datasets, render
 from jaxvr.camera import look_at, stack_cameras
 from jaxvr.reference import render_reference
-from jaxvr.render import render
 
 from .helpers import assert_close, fd_jvp
 from .test_render import layered_volume, rmse

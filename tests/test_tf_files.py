@@ -82,7 +82,7 @@ def test_grid_round_trip_bit_exact(tmp_path, dtype, ndim, parameterization):
     tf = Grid(jnp.asarray(raw_tau), jnp.asarray(raw_color), tuple(dom),
               parameterization=parameterization)
     path = tmp_path / "g.json"
-    assert tf.save(path) == path
+    assert save_tf(tf, path) == path
     back = load_tf(path)
     _leaves_same(tf, back)
     doc = json.loads(path.read_text())
@@ -116,17 +116,17 @@ def test_table_mixture_piecewise_surfaceness_round_trip(tmp_path, dtype):
 def test_save_is_atomic_and_leaves_no_temporary(tmp_path):
     path = tmp_path / "t.json"
     tf = Grid.constant((3,), domain=[(0, 1)])
-    tf.save(path)
+    save_tf(tf, path)
     first = path.read_text()
     with pytest.raises(ValueError, match="field_names"):
-        tf.save(path, field_names=["a", "b"])  # fails before writing
+        save_tf(tf, path, field_names=["a", "b"])  # fails before writing
     assert path.read_text() == first
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.json"]
 
 
 def test_bad_tf_files(tmp_path):
     good = tmp_path / "good.json"
-    Grid.constant((3, 2), domain=[(0, 1), (0, 2)]).save(good)
+    save_tf(Grid.constant((3, 2), domain=[(0, 1), (0, 2)]), good)
     doc = json.loads(good.read_text())
 
     def bad(mutate, match, text=None):

@@ -3,7 +3,7 @@ the `fit` loop (DESIGN §3, last stage: image vs target -> loss -> optimistix / 
 
 from ._cgls import CGLS
 from ._fit import (
-    FIT_RENDER_DEFAULTS,
+    FIT_SCHEDULE,
     STATUSES,
     FitResult,
     fit,
@@ -25,7 +25,7 @@ from ._objective import (
 from ._solvers import SOLVERS
 
 __all__ = [
-    "FIT_RENDER_DEFAULTS",
+    "FIT_SCHEDULE",
     "LOSSES",
     "REGULARIZERS",
     "SOLVERS",

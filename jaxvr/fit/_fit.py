@@ -12,7 +12,6 @@ uninterrupted run would have taken.
 
 import collections
 import dataclasses
-import inspect
 import json
 import math
 import os
@@ -29,10 +28,9 @@ import optimistix as optx
 
 from .. import _checks
 from .._files import atomic_write
+from .._render import METHODS, Integration, Schedule, render_values
 from ..camera import Camera
-from ..integrals import box_mean, integral_table
-from ..preintegrate import DEFAULT_EPS
-from ..render import METHODS, _check_fields, render
+from ..integrals import box_mean, check_fields, integral_table
 from ..sharding import device_mesh
 from ..tf._base import AbstractTF, TFTable
 from ..tf.gaussian import GaussianMixture
@@ -53,13 +51,11 @@ from ._objective import (
 )
 from ._solvers import BOUNDED_SOLVERS, CONVERGED, FAILED, make_driver
 
-# Render defaults for fitting (overridden by render_options): one tile per image and no
-# empty-space skipping. A fitted TF (softplus) is never exactly empty, so skipping cannot skip,
-# and it renders batched views one after another; tiles pad small images to a whole tile
-# (measured here: 8 views at 16^2, 64-pixel tiles: forward 0.6 s, gradient 1.2 s; one tile and
-# no skipping: 0.05 s and 0.14 s).
-FIT_RENDER_DEFAULTS = {k: v for k, v in {"tile": None, "skip_empty": False}.items()
-                       if k in inspect.signature(render).parameters}
+# The schedule fits render with unless given one: one tile per image and no empty-space
+# skipping. A fitted TF (softplus) is never exactly empty, so skipping cannot skip, and it
+# renders batched views one after another; tiles pad small images to a whole tile (8 views at
+# 16^2 with 64-pixel tiles took 8.6-12x the time, docs/fit.md).
+FIT_SCHEDULE = Schedule(tile=None, skip_empty=False)
 
 STATUSES = ("converged", "max_steps", "failed", "nonfinite", "interrupted", "stopped")
 CHECKPOINT_FORMAT = "jaxvr.fit/1"
@@ -385,13 +381,10 @@ def fit(
     *,
     solver="lm",
     method: str = "frustum",
-    formula: str = "kraus",
     n_slices: int | None = None,
     slice_distance: float | None = None,
-    eps: float = DEFAULT_EPS,
-    render_options: dict | None = None,
-    surfaceness=None,
-    shading=None,
+    integration: Integration | None = None,
+    schedule: Schedule | None = None,
     loss: str = "l2",
     background=(1.0, 1.0, 1.0),
     regularizers=None,
@@ -410,6 +403,7 @@ def fit(
     validation=None,
     ground_truth_tf=None,
     devices=None,
+    **options,
 ) -> FitResult:
     """Fit the TF `tf` so that renders of `volume` seen by `cameras` match `targets`.
 
@@ -420,10 +414,11 @@ def fit(
     the end for PSNR/SSIM. Bad targets (wrong shape, NaN/Inf, count not matching the cameras)
     raise `ValueError` naming the argument and the shapes.
 
-    **Rendering.** `method`, `formula`, `n_slices`/`slice_distance`, `eps`, `surfaceness`,
-    `shading` and `render_options` (any other `jaxvr.render` keyword) are passed to
-    `jaxvr.render` at every evaluation; `FIT_RENDER_DEFAULTS` (one tile, no empty-space
-    skipping) apply unless `render_options` says otherwise.
+    **Rendering.** `method`, `n_slices`/`slice_distance`, `integration` (a `jaxvr.Integration`:
+    formula, eps, lookup, surfaceness, shading) and `schedule` (a `jaxvr.Schedule`; default
+    `FIT_SCHEDULE`: one tile, no empty-space skipping) are passed to `jaxvr.render` at every
+    evaluation; keyword `options` named like their fields (`formula="engel"`, `eps=1e-4`,
+    `surfaceness=...`, `skip_empty=True`) replace those fields, as in `render`.
 
     **Objective.** `loss`: `"l2"` (default; weighted mean squared error on RGBA), `"l1"`, or
     `"l2_over"`/`"l1_over"` (RGB composited over `background`). `regularizers`: `{"tv": w,
@@ -462,7 +457,10 @@ def fit(
     if not isinstance(tf, AbstractTF):
         raise ValueError(f"tf must be a jaxvr transfer function (Grid, GaussianMixture, ...), "
                          f"got {type(tf).__name__}")
-    _check_fields(volume, tf, surfaceness)
+    integration, schedule = render_values(
+        integration, FIT_SCHEDULE if schedule is None else schedule, **options)
+    formula = integration.formula
+    check_fields(volume, tf, integration.surfaceness)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if loss not in LOSSES:
@@ -471,7 +469,10 @@ def fit(
     checkpoint_every = _checks.count(checkpoint_every, "checkpoint_every")
     rtol = _checks.real(rtol, "rtol", lo=0)
     atol = _checks.real(atol, "atol", lo=0)
-    eps = _checks.real(eps, "eps", lo=0)
+    if _checks.is_tracer(integration.eps):
+        raise ValueError("eps must be a number for fit (it is a compile-time constant of every "
+                         "render), not a traced value")
+    integration = dataclasses.replace(integration, eps=_checks.real(integration.eps, "eps", lo=0))
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable (step, loss, tf) or None, got "
                          f"{type(callback).__name__}")
@@ -514,16 +515,11 @@ def fit(
                          f"{driver.name!r} needs loss in {LEAST_SQUARES_LOSSES}; use a "
                          f"minimiser ('adam', 'bfgs', 'nonlinear_cg', 'lbfgsb', ...) for L1")
 
-    ropts = dict(FIT_RENDER_DEFAULTS)
-    ropts.update(render_options or {})
-    for k in ("volume", "tf", "camera", "surfaceness", "shading"):
-        if k in ropts:
-            raise ValueError(f"render_options must not contain {k!r}")
-    ropts.update(method=method, formula=formula, n_slices=n_slices,
-                 slice_distance=slice_distance, eps=float(eps))
+    ropts = dict(method=method, n_slices=n_slices, slice_distance=slice_distance)
     objective = Objective.build(volume, cams, tgt, tf, masks=msk, weights=wts, loss=loss,
                                 background=bg, regularizers=as_regularizers(regularizers),
-                                render_options=ropts, surfaceness=surfaceness, shading=shading,
+                                render_options=ropts, integration=integration,
+                                schedule=schedule,
                                 devices=None if devices is None else device_mesh(devices=devices))
     y, _ = eqx.partition(tf, eqx.is_inexact_array)
 

@@ -25,8 +25,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._render import (
+    INTEGRATION_OPTIONS,
+    SCHEDULE_OPTIONS,
+    Integration,
+    Schedule,
+    render,
+    render_values,
+)
 from ..camera import Camera, stack_cameras
-from ..render import render
 from ..sharding import render_sharded
 from ..tf._base import AbstractTF, TFTable
 from ..volume import Volume
@@ -299,10 +306,13 @@ class Objective(eqx.Module):
     targets: Float[Array, "N H W C"]  # composited over the background for *_over losses
     pixel_weights: Float[Array, "N H W"]  # weights * masks / (C * sum(weights * masks))
     tf_static: AbstractTF  # the TF with its arrays removed
-    surfaceness: eqx.Module | None
-    shading: eqx.Module | None
+    # the render's `Integration`, split: its arrays (surfaceness, shading) are traced like the
+    # other data, the rest (formula, eps, ...) static, as compile-time constants
+    integration_arrays: Integration
+    integration_static: Integration = eqx.field(static=True)
+    schedule: Schedule = eqx.field(static=True)
     regularizers: tuple[AbstractRegularizer, ...]
-    render_options: tuple = eqx.field(static=True)  # sorted (name, value) pairs
+    render_options: tuple = eqx.field(static=True)  # sorted (name, value) pairs: method, slices
     loss: str = eqx.field(static=True)
     background: tuple[float, float, float] = eqx.field(static=True)
     # sqrt(C sum W): the solvers see residuals * ls_scale and objectives * ls_scale**2, i.e.
@@ -313,9 +323,16 @@ class Objective(eqx.Module):
 
     @staticmethod
     def build(volume, cameras, targets, tf, *, masks, weights, loss, background, regularizers,
-              render_options, surfaceness=None, shading=None, devices=None) -> "Objective":
+              render_options, integration=None, schedule=None, devices=None) -> "Objective":
         """Assemble from checked NumPy targets `(N, H, W, 4)`, masks `(N, H, W)`, weights
-        `(N,)`. `devices`: a 1-D mesh (`jaxvr.sharding.device_mesh`) to render over, or None."""
+        `(N,)`. `render_options`: `render`'s keywords (method, slices, and any option of its
+        values, applied over `integration` and `schedule`, `render_values`). `devices`: a 1-D
+        mesh (`jaxvr.sharding.device_mesh`) to render over, or None."""
+        options = {k: v for k, v in render_options.items()
+                   if k in INTEGRATION_OPTIONS + SCHEDULE_OPTIONS}
+        integration, schedule = render_values(integration, schedule, **options)
+        render_options = {k: v for k, v in render_options.items() if k not in options}
+        arrays, static_part = eqx.partition(integration, eqx.is_array)
         dt = volume.dtype
         over = loss.endswith("_over")
         tgt = np.asarray(targets, np.float64)
@@ -331,7 +348,8 @@ class Objective(eqx.Module):
         return Objective(
             volume=volume, cameras=cameras, targets=jnp.asarray(tgt, dt),
             pixel_weights=jnp.asarray(w / (c * total), dt), tf_static=static,
-            surfaceness=surfaceness, shading=shading, regularizers=tuple(regularizers),
+            integration_arrays=arrays, integration_static=static_part, schedule=schedule,
+            regularizers=tuple(regularizers),
             render_options=tuple(sorted(render_options.items())), loss=loss,
             background=tuple(float(x) for x in background),
             ls_scale=float(np.sqrt(c * total)), devices=devices,
@@ -346,10 +364,15 @@ class Objective(eqx.Module):
         cams = self.cameras if cameras is None else cameras
         if self.devices is not None:  # views (or tiles) split over the mesh
             return render_sharded(self.volume, self.tf(params), cams, devices=self.devices,
-                                  surfaceness=self.surfaceness, shading=self.shading,
+                                  integration=self.integration, schedule=self.schedule,
                                   **dict(self.render_options))
-        return render(self.volume, self.tf(params), cams, surfaceness=self.surfaceness,
-                      shading=self.shading, **dict(self.render_options))
+        return render(self.volume, self.tf(params), cams, integration=self.integration,
+                      schedule=self.schedule, **dict(self.render_options))
+
+    @property
+    def integration(self) -> Integration:
+        """The render's `Integration` (formula, eps, lookup, surfaceness, shading)."""
+        return eqx.combine(self.integration_arrays, self.integration_static)
 
     def _compared(self, images):
         return composite(images, self.background) if self.loss.endswith("_over") else images

@@ -19,6 +19,7 @@ import datetime as _dt
 import traceback
 from pathlib import Path
 
+from .. import compile_cache
 from .config import (
     KINDS,
     Config,
@@ -59,6 +60,7 @@ def run(config, workdir, *, overrides=(), resume: bool = True, progress: bool | 
     there is none, a new directory is created; an existing one is never reused or overwritten.
     `progress`: tqdm bars (None: only on a terminal).
     """
+    compile_cache.enable()  # $JAXVR_COMPILE_CACHE moves it or turns it off
     cfg = config if isinstance(config, Config) else load_config(config, overrides)
     if isinstance(config, Config) and overrides:
         cfg = parse_config(apply_overrides(to_dict(cfg), overrides))
@@ -78,6 +80,7 @@ def run(config, workdir, *, overrides=(), resume: bool = True, progress: bool | 
 def resume(run_dir, *, progress: bool | None = None) -> Path:
     """Continue the run in `run_dir` from its own `config.yaml`, skipping finished units. A
     complete run is left untouched (its directory is returned as is)."""
+    compile_cache.enable()
     run_dir = Path(run_dir)
     status = read_status(run_dir)
     if not (run_dir / "config.yaml").exists() or not status:
@@ -108,9 +111,9 @@ def _precision(cfg: Config):
 def _execute(run_dir: Path, cfg: Config, *, progress) -> Path:
     from . import kinds
     from .report import write_report
-    from .rundir import _Lock
+    from .rundir import RunLock
 
-    with _Lock(run_dir):
+    with RunLock(run_dir):
         status = read_status(run_dir)
         if status.get("state") == "complete":
             raise RunDirError(f"{run_dir} is complete; it is never written again")

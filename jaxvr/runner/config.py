@@ -31,6 +31,11 @@ from typing import Any
 
 import yaml
 
+from jaxvr import peers
+from jaxvr._render import METHODS, SLICINGS, method_formula_conflict
+from jaxvr.fit import SOLVERS
+from jaxvr.integrals import LOOKUPS
+from jaxvr.preintegrate import FORMULAS
 from jaxvr.views import ENCODINGS
 
 __all__ = [
@@ -56,13 +61,9 @@ __all__ = [
     "to_yaml",
 ]
 
-METHODS = ("post", "segment", "frustum")
-FORMULAS = ("kraus", "engel", "exact")
-LOOKUPS = ("linear", "nearest")
-SLICINGS = ("view", "object")
 SCENES = ("default", "marschner_lobb", "two_field", "ct_head")
-# "vtk" is shorthand for both VTK mappers, vtk_fixed_point and vtk_gpu
-PEERS = ("plain_jax", "volpack", "vtk", "vtk_fixed_point", "vtk_gpu")
+# the peers' names and shorthands ("vtk": both VTK mappers), from jaxvr.peers
+PEERS = tuple(sorted({*peers.MODULES, *peers.GROUPS}))
 DTYPES = ("float32", "float64")
 
 
@@ -176,10 +177,6 @@ class GradcheckConfig:
     seed: int = _f(0, ge=0)
 
 
-SOLVERS = ("lm", "gauss_newton", "dogleg", "bfgs", "nonlinear_cg", "adam", "lbfgsb",
-           "projected_gradient")
-
-
 @dataclass(frozen=True)
 class FitConfig:
     """Kind `fit`: targets rendered from a known TF (the scene's Gaussian mixture), then
@@ -233,7 +230,7 @@ class DataConfig:
                                                 "units; empty: the volume's min and max")
     initial_depth: float = _f(1.0, gt=0.0, doc="the flat start's optical depth along the "
                                                 "volume's diagonal")
-    initial_tf: str = _f("", doc="start from this TF instead: a jaxvr TF file (`tf.save`) or "
+    initial_tf: str = _f("", doc="start from this TF instead: a jaxvr TF file (`jaxvr.save_tf`) or "
                                  "a ParaView colour-map preset (read with unit_distance)")
     unit_distance: float = _f(0.0, ge=0.0, doc="ParaView/VTK opacity unit distance of the "
                                                 "exported TF (world units); 0: the volume's "
@@ -554,13 +551,13 @@ def valid_combos(methods, formulas, lookups=("linear",)):
     out = []
     for m in methods:
         for lk in lookups:
-            if m == "post":
+            if m == "post":  # formulas do not apply: one entry, shown as "-"
                 out.append((m, "-", lk))
                 continue
             for f in formulas:
-                if f == "exact" and m != "segment":
+                if method_formula_conflict(m, f):
                     continue
-                if f == "exact" and lk == "nearest":
+                if f == "exact" and lk == "nearest":  # exact reads no table: one lookup
                     continue
                 out.append((m, f, lk))
     return list(dict.fromkeys(out))

@@ -146,7 +146,7 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-class _Lock:
+class RunLock:
     """`<run>/.lock` holding the owner's pid, created exclusively; a dead owner's lock is taken
     over (the run was killed)."""
 

@@ -114,13 +114,6 @@ class TFTable(eqx.Module):
         """Bins per axis `(R_1, ..., R_F)`."""
         return tuple(self.tau.shape)
 
-    def save(self, path, *, field_names=None):
-        """Save this table (`tau` `(R_1, ..., R_F)`, `tau_c` `(R_1, ..., R_F, 3)`) to a JSON file
-        that `load_tf` reads back bit-exactly; see `save_tf`. Returns `path`."""
-        from ._files import save_tf
-
-        return save_tf(self, path, field_names=field_names)
-
 
 class AbstractTF(eqx.Module):
     """A transfer-function parameterisation: anything whose `table()` is a `TFTable` (`tau`
@@ -144,14 +137,6 @@ class AbstractTF(eqx.Module):
     def bounds(self) -> tuple["AbstractTF", "AbstractTF"]:
         """`(lower, upper)`: two copies of this module holding elementwise bounds of every array
         parameter (`-inf`/`inf` where unbounded), as jaxopt's box-constrained solvers take them."""
-
-    def save(self, path, *, field_names=None):
-        """Save this TF's parameters (its raw arrays, e.g. `(R_1, ..., R_F)`) to a JSON file that
-        `load_tf` reads back bit-exactly; see `save_tf` (`Grid`, `GaussianMixture` and
-        `PiecewiseLinear` are supported; save other kinds' `table()`). Returns `path`."""
-        from ._files import save_tf
-
-        return save_tf(self, path, field_names=field_names)
 
 
 def full_like_tree(module, value_fn):

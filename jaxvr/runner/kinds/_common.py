@@ -38,18 +38,6 @@ def solver_options(fc, solver: str) -> dict:
     return {}
 
 
-def errors(img, ref) -> dict:
-    """RMSE, max abs, PSNR (peak 1) over RGBA, and NaN/Inf counts, of `img` against `ref`."""
-    a = np.asarray(img, np.float64)
-    r = np.asarray(ref, np.float64)
-    bad = int(np.sum(~np.isfinite(a)))
-    d = np.where(np.isfinite(a), a, 0.0) - r
-    rmse = float(np.sqrt(np.mean(d * d)))
-    return {"rmse": rmse, "max_abs": float(np.max(np.abs(d))),
-            "psnr_db": float(20 * np.log10(1.0 / rmse)) if rmse > 0 else float("inf"),
-            "non_finite": bad}
-
-
 def display(rgba, background=(1.0, 1.0, 1.0)) -> np.ndarray:
     """sRGB `(H, W, 3)` in [0, 1] of a premultiplied linear image over `background`."""
     import jaxvr.io

@@ -120,7 +120,7 @@ def export_tf(tf, directory: Path, stem: str, *, field_names, unit_distance, ran
     returns the paths written."""
     directory.mkdir(parents=True, exist_ok=True)
     out = [directory / f"{stem}.tf.json"]
-    tf.save(out[0], field_names=field_names)
+    tfs.save_tf(tf, out[0], field_names=field_names)
     if tf.ndim == 1:
         out.append(directory / f"{stem}.paraview.json")
         tfs.export_paraview(tf, out[-1], unit_distance=unit_distance, name=stem,

@@ -37,8 +37,9 @@ import numpy as np
 
 import jaxvr
 
+from ...metrics import image_errors
 from ..rundir import Table
-from ._common import display, errors, figure
+from ._common import display, figure
 
 PAPER_TABLE1 = {"post": 0.019, "segment": 0.066, "frustum": 0.092}  # s per frame, Quadro FX 5600
 METHOD_NAMES = {"post": "post (1 sample)", "segment": "segment (front and back)",
@@ -426,7 +427,7 @@ def run_fig5(ctx, cfg):
                 t0 = time.perf_counter()
                 img = np.asarray(_render(vol, tf, cam, m, p.n_slices))
                 return {"volume": which, "method": m, "n_slices": p.n_slices,
-                        "seconds_incl_compile": time.perf_counter() - t0, **errors(img, ref),
+                        "seconds_incl_compile": time.perf_counter() - t0, **image_errors(img, ref),
                         "_images": {uid: img}}
             return uid, unit
 
@@ -519,7 +520,7 @@ def run_fig6(ctx, cfg):
                 img = np.asarray(_render(vol, tf, cam, m, p.n_slices))
                 y = luminance(img)
                 return {"image_size": size, "method": m, "n_slices": p.n_slices,
-                        **errors(img, ref),
+                        **image_errors(img, ref),
                         "hf_energy": high_frequency_energy(y, cutoff),
                         "hf_energy_error": high_frequency_energy(y - luminance(ref), cutoff),
                         "_images": {uid: img}}

@@ -13,9 +13,10 @@ import numpy as np
 
 import jaxvr
 
+from ...metrics import image_errors
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import display, error_image, errors, figure, timed, valid_combos
+from ._common import display, error_image, figure, timed, valid_combos
 
 
 def variant_id(method, formula, lookup, n) -> str:
@@ -48,7 +49,7 @@ def run(ctx, cfg):
             img, t = timed(lambda: jaxvr.render(scene.volume, table, scene.camera, method=m,
                                                 n_slices=n, lookup=lk, **kw), rc.repeats)
             img = np.asarray(img)
-            res = {"method": m, "formula": f, "lookup": lk, "n_slices": n, **errors(img, ref),
+            res = {"method": m, "formula": f, "lookup": lk, "n_slices": n, **image_errors(img, ref),
                    **t}
             return {**res, "_images": {uid: img, f"{uid}.error": error_image(img, ref)}}
         return uid, unit

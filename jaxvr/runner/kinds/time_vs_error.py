@@ -14,60 +14,30 @@ Outputs per scene: a Pareto plot (run time vs RMSE, log-log), the table of the t
 RMSE <= E for each method and peer with ratios to the plain JAX marcher and to the fastest, and
 the table of all variants.
 
-Peers are Python files in the source tree's `experiments/` directory (loaded by path: nothing in
-`jaxvr/` imports them as a package): `plain_marcher.py` (`plain_jax`), `volpack_peer.py`
-(`volpack`, a C harness built with gcc; 1-D TFs), `vtk_peer.py` (`vtk_fixed_point`, VTK's CPU
-ray caster, 1-D TFs; `vtk_gpu`, VTK's GLSL ray caster on Mesa llvmpipe, 1-D and 2-D TFs; both
-offscreen, optional extra `peers`; `vtk` in a config means both). Each has `NAME`, optional
-`unavailable(ndim) -> reason | None`, and either
+Peers are the modules of `jaxvr.peers`: `plain_jax`, `volpack` (a C harness built with gcc;
+1-D TFs), `vtk_mappers` (`vtk_fixed_point`, VTK's CPU ray caster, 1-D TFs; `vtk_gpu`, VTK's GLSL
+ray caster on Mesa llvmpipe, 1-D and 2-D TFs; both offscreen, optional extra `peers`; `vtk` in a
+config means both). Each has `NAME`, optional `unavailable(ndim) -> reason | None`, and either
 `make_renderer(volume, table, camera, n_slices) -> callable` (timed here) or
-`measure(volume, table, camera, n_slices, repeats) -> (image, timing)` (times itself). A file
+`measure(volume, table, camera, n_slices, repeats) -> (image, timing)` (times itself). A module
 that holds several peers maps their names to such objects in a dict `PEERS`.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
 import jaxvr
+from jaxvr import peers as peers_package
 
+from ...metrics import image_errors
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import errors, figure, timed, valid_combos
-
-PEER_FILES = {"plain_jax": "plain_marcher.py", "volpack": "volpack_peer.py",
-              "vtk_fixed_point": "vtk_peer.py", "vtk_gpu": "vtk_peer.py"}
-PEER_GROUPS = {"vtk": ("vtk_fixed_point", "vtk_gpu")}  # config shorthands
-EXPERIMENTS_DIR = Path(__file__).resolve().parents[3] / "experiments"
-
-
-def peer_names(names) -> list[str]:
-    """`names` with the shorthands (`vtk`) expanded, each name once, in order."""
-    return list(dict.fromkeys(n for name in names for n in PEER_GROUPS.get(name, (name,))))
-
-
-def load_peer(name: str):
-    """The peer (a module, or an object in its file's `PEERS`), or a string saying why it
-    cannot be used."""
-    path = EXPERIMENTS_DIR / PEER_FILES[name]
-    if name.startswith("vtk") and importlib.util.find_spec("vtk") is None:
-        return (f"peer {name} skipped: `import vtk` fails here (optional extra: "
-                "pip install -e '.[peers]'; offscreen it needs libosmesa6 or EGL)")
-    if not path.exists():
-        return f"peer {name} skipped: {path} not found (run from a source checkout)"
-    spec = importlib.util.spec_from_file_location(f"jaxvr_peer_{path.stem}", path)
-    mod = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(mod)
-    except ImportError as err:
-        return f"peer {name} skipped: {err}"
-    return getattr(mod, "PEERS", {}).get(name, mod)
+from ._common import figure, timed, valid_combos
 
 
 def family(r) -> str:
@@ -85,8 +55,8 @@ def family(r) -> str:
 def run(ctx, cfg):
     t = cfg.time_vs_error
     peers = {}
-    for name in peer_names(t.peers):
-        mod = load_peer(name)
+    for name in peers_package.names(t.peers):
+        mod = peers_package.load(name)
         if isinstance(mod, str):
             ctx.note(mod)
         else:
@@ -180,7 +150,7 @@ def _method_unit(scene, table, ref, repeats, m, f, lk, res, n, key, uid, slicing
         return {"scene": key, "method": m, "formula": f, "lookup": lk, "peer": None,
                 "slicing": slicing if slicing == "view" else f"object m{oversample}",
                 "empty_tolerance": empty_tolerance, "early_termination": early_termination,
-                "tf_resolution": res, "n_slices": n, **errors(img, ref), **tm, "image": uid,
+                "tf_resolution": res, "n_slices": n, **image_errors(img, ref), **tm, "image": uid,
                 "_images": {uid: img}}
     return unit
 
@@ -194,7 +164,7 @@ def _peer_unit(scene, tf, ref, repeats, mod, name, res, n, key, uid):
             img, tm = timed(fn, repeats)
         img = np.asarray(img)
         return {"scene": key, "method": None, "formula": None, "lookup": None, "peer": name,
-                "tf_resolution": res, "n_slices": n, **errors(img, ref), **tm, "image": uid,
+                "tf_resolution": res, "n_slices": n, **image_errors(img, ref), **tm, "image": uid,
                 "_images": {uid: img}}
     return unit
 

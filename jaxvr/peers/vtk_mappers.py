@@ -40,7 +40,7 @@ reported as the compile time.
 
 Used by `jaxvr run configs/peers.yaml` and `configs/time_vs_error*.yaml`; on its own:
 
-    python experiments/vtk_peer.py      # both mappers on Marschner-Lobb: time and RMSE
+    python -m jaxvr.peers.vtk_mappers   # both mappers on Marschner-Lobb: time and RMSE
 """
 
 from __future__ import annotations
@@ -52,6 +52,9 @@ import statistics
 import time
 
 import numpy as np
+
+from .._slicing import slice_depths
+from ..tf import to_vtk_volume_property
 
 TEXELS_2D = 2048  # at least this many texels per axis of the 2-D TF image (whole texels per bin)
 
@@ -125,10 +128,8 @@ class VTKPeer:
 
     def setup(self, volume, table, camera, n_slices: int):
         """The render window, ready to `Render()` (keeps every VTK object alive)."""
-        import jaxvr
-
         V = _vtk()
-        depths = np.asarray(jaxvr.slice_depths(volume, camera, n_slices=n_slices), np.float64)
+        depths = np.asarray(slice_depths(volume, camera, n_slices=n_slices), np.float64)
         h = float(depths[1] - depths[0])
         img, names, ranges = _image_data(V, volume)
         prop = V["vtkVolumeProperty"]()
@@ -137,8 +138,8 @@ class VTKPeer:
         prop.DisableGradientOpacityOn()
         # the TF -> VTK rule lives in jaxvr.tf (docs/tf-format.md): 1-D step functions, 2-D an
         # RGBA image over the data ranges, opacity per unit distance h = the sample distance
-        jaxvr.tf.to_vtk_volume_property(table, prop, unit_distance=h, ranges=ranges,
-                                        texels=TEXELS_2D)
+        to_vtk_volume_property(table, prop, unit_distance=h, ranges=ranges,
+                               texels=TEXELS_2D)
         mapper = V[self.mapper]()
         mapper.SetInputData(img)
         mapper.AutoAdjustSampleDistancesOff()

@@ -1,5 +1,5 @@
 /* VolPack (Lacroute & Levoy 1994) shear-warp render of a 1-D-classified scalar volume, timed.
- * Built and driven by experiments/volpack_peer.py; not meant to be run by hand.
+ * Built and driven by jaxvr/peers/volpack.py; not meant to be run by hand.
  *
  *   volpack_harness IN OUT
  *

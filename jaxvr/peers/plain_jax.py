@@ -9,7 +9,7 @@ Samples outside the box of voxel centres add nothing.
 
 Used by `jaxvr run configs/time_vs_error.yaml` (peer `plain_jax`); on its own:
 
-    python experiments/plain_marcher.py      # renders Marschner-Lobb, prints time and RMSE
+    python -m jaxvr.peers.plain_jax      # renders Marschner-Lobb, prints time and RMSE
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.ndimage import map_coordinates
+
+from .._slicing import slice_depths
 
 NAME = "plain_jax"
 DESCRIPTION = "plain JAX ray marcher: post-classified, nearest TF bin, map_coordinates"
@@ -61,12 +63,10 @@ def march(fields, spacing, origin, tau, color, lo, hi, eye, forward, right, up, 
 def make_renderer(volume, table, camera, n_slices: int):
     """A zero-argument function that renders `volume` (a `jaxvr.Volume`) through `table` (a
     `jaxvr.TFTable`) seen by the orthographic `camera` with `n_slices` samples per ray."""
-    import jaxvr
-
     if camera.projection != "orthographic":
         raise ValueError("the plain marcher is orthographic only")
     dt = volume.dtype
-    depths = np.asarray(jaxvr.slice_depths(volume, camera, n_slices=n_slices), np.float64)
+    depths = np.asarray(slice_depths(volume, camera, n_slices=n_slices), np.float64)
     tau = np.asarray(table.tau, np.float64)
     col = np.where(tau[..., None] > 0, np.asarray(table.tau_c, np.float64)
                    / np.where(tau > 0, tau, 1.0)[..., None], 0.0)
