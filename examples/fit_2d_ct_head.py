@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_SCHEDULE, fit
+from jaxvr.fitting import FIT_SCHEDULE, fit
 
 HU_LO, HU_HI = -1024.0, 2986.0
 

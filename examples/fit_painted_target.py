@@ -21,7 +21,7 @@ import sys
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_SCHEDULE, fit
+from jaxvr.fitting import FIT_SCHEDULE, fit
 
 
 def camera(vol, size: int):

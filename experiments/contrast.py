@@ -29,7 +29,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxvr  # noqa: E402
-from jaxvr import Grid, TFTable, box_integral, colour_from_means, preintegrate  # noqa: E402
+from jaxvr import Grid, TFTable, box_integral, color_from_means, preintegrate  # noqa: E402
 
 F64, F32 = jnp.float64, jnp.float32
 DOC = pathlib.Path(__file__).resolve().parent.parent / "docs" / "numerics-contrast.md"
@@ -201,7 +201,7 @@ def measure_thin(n_seg=64, bins=64, widths=(1e-1, 1e-2, 1e-4, 1e-8, 0.0), config
 
 def _tau_slope(tf_tau, colour, box, formula, *, d=1.0, eps_abs=None, bins=None):
     """d(colour channel 0)/d(tau of the `bins` marked 1, together), at a box `(lo, hi)`;
-    jaxvr's relative eps (1e-10), or the absolute `eps_abs` through `colour_from_means`."""
+    jaxvr's relative eps (1e-10), or the absolute `eps_abs` through `color_from_means`."""
 
     def build():
         def slope(tau0, under, colour, lo, hi, d):
@@ -210,7 +210,7 @@ def _tau_slope(tf_tau, colour, box, formula, *, d=1.0, eps_abs=None, bins=None):
                 if eps_abs is None:
                     return preintegrate(t, lo, hi, d, formula=formula)[0][0, 0]
                 mean = jaxvr.box_mean(t, lo, hi)
-                return colour_from_means(mean, d[None], eps_abs=eps_abs)[0][0, 0]
+                return color_from_means(mean, d[None], eps_abs=eps_abs)[0][0, 0]
 
             return jax.grad(c0)(jnp.zeros((), tau0.dtype))
 

@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 import jaxvr
-from jaxvr.fit import FIT_SCHEDULE, fit
+from jaxvr.fitting import FIT_SCHEDULE, fit
 
 
 @dataclasses.dataclass(frozen=True)

@@ -295,9 +295,9 @@ def specialisation(res, n_slices, repeats, lines):
     tf = jaxvr.Grid.from_table(jnp.asarray(tau, jnp.float32), jnp.asarray(col, jnp.float32),
                                domain=[(0, 1)], parameterization="bounded")
     fast = jaxvr.integral_table(tf)
-    assert fast.constant_colour
+    assert fast.constant_color
     general = jaxvr.IntegralTable(fast.prefix, fast.tau_scale, fast.domain, fast.shape,
-                                  constant_colour=False)
+                                  constant_color=False)
     c = np.asarray(vol.center)
     cam = jaxvr.look_at(c + np.array([0.3, -2.0, 0.4]) * vol.diagonal, c, up=(0, 0, 1),
                         image_size=(res, res), width=vol.diagonal * 0.85)

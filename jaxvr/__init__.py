@@ -8,9 +8,9 @@ from ._render import METHODS, Integration, Phong, Schedule, render
 from ._slicing import slice_depths
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 
-# the attribute `jaxvr.fit` is the function; the subpackage's other names import from it
-# (`from jaxvr.fit import SOLVERS`), and the common ones are re-exported here
-from .fit import FitResult, Laplacian, Sparsity, TotalVariation, fit, to_bounded
+# `jaxvr.fit` is the function; the subpackage `jaxvr.fitting` holds the rest (`SOLVERS`,
+# `FIT_SCHEDULE`, the regularisers), the common names re-exported here
+from .fitting import FitResult, Laplacian, Sparsity, TotalVariation, fit, to_bounded
 from .integrals import (
     IntegralTable,
     box_integral,
@@ -22,7 +22,7 @@ from .integrals import (
 )
 from .preintegrate import (
     FORMULAS,
-    colour_from_means,
+    color_from_means,
     exact_segment,
     preintegrate,
     preintegrate_box,
@@ -81,7 +81,7 @@ __all__ = [
     "TFTable",
     "box_integral",
     "box_mean",
-    "colour_from_means",
+    "color_from_means",
     "exact_segment",
     "fit",
     "integral_table",

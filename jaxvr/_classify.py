@@ -13,8 +13,8 @@ from .preintegrate import (
     DEFAULT_EPS,
     FORMULAS,
     check_eps,
-    colour_means,
-    colour_planes,
+    color_means,
+    color_planes,
     exact_segment_unchecked,
     preintegrate_box_planes,
 )
@@ -146,7 +146,7 @@ def classify(table, prev, cur, d, grad, *, method, integration: Integration, eps
         mean = point_value_planes(table, table.to_bin_planes(cur),
                                   interpolation="nearest" if lookup == "nearest" else "linear",
                                   channels=table.lookup_channels)
-        return colour_planes(mean[0], colour_means(table, mean), d, formula="kraus",
+        return color_planes(mean[0], color_means(table, mean), d, formula="kraus",
                              eps_abs=eps_abs)
     if method == "segment" and formula == "exact":
         rgb, alpha = exact_segment_unchecked(table, prev, cur, d)

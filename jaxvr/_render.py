@@ -74,8 +74,8 @@ def _render_single(volume: Volume, table: IntegralTable, camera: Camera, depths,
     dt = volume.dtype
     corners = method == "frustum"
     h, w = camera.image_size
-    # tiles serve skipping only: without it one tile (a tiled render without skipping ran
-    # one tile after another, 16 px tiles 1.8x the time of one, docs/perf.md)
+    # tiles serve skipping only: without it one tile (tiles run one after another,
+    # docs/tuning.md)
     use_tiles = tile and (skip_empty or early_termination > 0)
     ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
     n_ty, n_tx = -(-h // ts), -(-w // ts)

@@ -11,15 +11,10 @@ from .integrals import IntegralTable, box_mean, prefix_tables
 from .volume import Volume
 
 # voxels per brick edge for empty-space skipping: FINE_BRICK where the volume has at most
-# MAX_FINE_BRICKS such bricks, else BRICK. Finer bricks skip more, but classifying them costs
-# more: with 4^3 bricks the CT head /2 (14336 of them) renders 1.08-1.17x faster at 512^2
-# (Table 1's three methods), Marschner-Lobb 128^3 (32768) 0.85x (docs/per-sample.md)
+# MAX_FINE_BRICKS such bricks, else BRICK. Finer bricks skip more but cost more to classify
+# (docs/tuning.md)
 BRICK = 8
-
-
 FINE_BRICK = 4
-
-
 MAX_FINE_BRICKS = 16384
 
 
@@ -43,9 +38,8 @@ def brick_ranges(volume: Volume, brick: int | None = None):
         # separable over the 3 axes: per axis, brick b's voxels [e b, min(e b + e, n - 1)]
         # (e = edge) are the block [e b, e b + e - 1] (a reshape of that axis in place; a last
         # partial block reduced apart) combined with the next block's first voxel (the last
-        # voxel past the end). No edge-padded copy of the volume: 1.1-1.3 ms for 128^3 against
-        # 3.8-4.5 ms with one, 11 against 70 ms for 256^3 (8^3 bricks, jitted alone, ad hoc;
-        # XLA's reduce_window over 9^3 windows took 10 ms for 128^3).
+        # voxel past the end). No edge-padded copy of the volume: faster without one
+        # (docs/tuning.md).
         for axis, b in zip((1, 2, 3), nb, strict=True):
             n = x.shape[axis]
             head = (slice(None),) * axis

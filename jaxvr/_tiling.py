@@ -12,18 +12,14 @@ import numpy as np
 from . import _checks
 from ._march import march_chunk
 
-# `render`'s default slices per chunk, by slicing: view-aligned skipping in 8-slice chunks took
-# 0.88-0.96x the time of 16-slice ones at 512^2, object-aligned renders 1.02-1.03x (docs/perf.md)
+# `render`'s default slices per chunk, by slicing: the faster of 8 and 16 for each
+# (docs/tuning.md)
 DEFAULT_CHUNK = {"view": 8, "object": 16}
 
-# about the pixels of a band of rows, by method (read by `render` at each call): an image
+# about the pixels of a band of rows, by method (`Schedule.band_pixels` by default): an image
 # rendered as one tile that has more runs in bands, one after another, so that the residuals a
-# gradient recomputes per chunk scale with the band, not the image (memory figures in `render`'s
-# docstring; the carries kept per chunk still scale with the image). Post's bands are 4x
-# larger: a post sample costs more in smaller pieces (Table 1's scene, 512^2, 300 slices,
-# skipping off: 31-32 ns in 4 bands or a 128 x 512 image, 27-28 ns in one piece; the forward in
-# 4 bands 1.08x one piece at 100 slices, 1.16x at 300), while its residuals are small. Segment
-# and frustum showed no such loss (frustum 0.85x, docs/perf.md; docs/per-sample.md).
+# gradient recomputes per chunk scale with the band, not the image. Post's bands are 4x larger:
+# a post sample costs more in smaller pieces, and its residuals are small (docs/tuning.md).
 BAND_PIXELS = {"post": 1 << 18, "segment": 1 << 16, "frustum": 1 << 16}
 
 
@@ -64,20 +60,14 @@ def resolve_tile(tile, image_size) -> int | None:
 # pixels per batch of tiles in `scheduled_tiles`: XLA on CPU runs each kernel at a fixed cost,
 # so a batch of small tiles shares one launch. Post runs full batches of BIG_BATCHES x
 # BATCH_PIXELS first, then full ones of BATCH_PIXELS, then the rest in batches of BATCH_PIXELS
-# / 8: its samples are cheap, so the fixed cost weighs (the CT head at 512^2 with every pair
-# active: 1.65x the one-piece time in 16384-px batches, 1.27x in 65536-px ones; 65536-px
-# batches alone made Table 1's post 1.19x slower, where few tiles are active). Segment and
-# frustum gained 0-4% and lost up to 6% with them (docs/per-sample.md), and keep one size.
+# / 8: its samples are cheap, so the fixed cost weighs; segment and frustum keep one size
+# (docs/tuning.md).
 BATCH_PIXELS = 16384
-
-
 BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
 
 
-# the rest runs in eighths of a batch only in images of at least this many tiles (128^2 px in
-# 16-px tiles), else in full batches: each batch size is one more copy of the march to compile,
-# and a small image's time is its compile (at 64^2 about 35-45% less compiling,
-# docs/per-sample.md)
+# the rest runs in eighths of a batch only in images of at least this many tiles, else in full
+# batches: each batch size is one more copy of the march to compile (docs/tuning.md)
 EIGHTHS_MIN_TILES = 64
 
 

@@ -375,7 +375,10 @@ def main(argv=None) -> int:
                     "even if an unfinished run of the same config is in --out")
     rr.add_argument("--no-progress", action="store_true", help="no progress bars")
     rr.set_defaults(func=_run)
-    from jaxvr.runner.config import DATA_FIELDS, ENCODINGS, METHODS, SCENES, SOLVERS
+    from jaxvr import METHODS
+    from jaxvr.fitting import SOLVERS
+    from jaxvr.runner.config import DATA_FIELDS, SCENES
+    from jaxvr.views import ENCODINGS
 
     ff = sub.add_parser("fit", help="fit a TF: to your own images of your own volume "
                         "(--volume, --cameras), or to views of a built-in scene rendered from "

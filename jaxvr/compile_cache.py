@@ -16,8 +16,8 @@ from pathlib import Path
 
 ENV = "JAXVR_COMPILE_CACHE"
 OFF = ("off", "none", "0", "false", "no")
-# programs that compile faster than this are not written (JAX's default is 1 s, which leaves
-# out most of a render's programs: a 256^2 frustum render compiles in 26 programs of 0.2 s)
+# programs that compile faster than this are not written (JAX's default, 1 s, leaves out most
+# of a first render's programs; docs/tuning.md)
 MIN_COMPILE_SECONDS = 0.1
 
 

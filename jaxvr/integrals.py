@@ -67,8 +67,8 @@ class IntegralTable(eqx.Module):
     summed-area table. `tau_scale` is the table's largest `tau` (1 where the table is all zero),
     the scale that `eps` is relative to. `domain` and `shape` are static.
 
-    `constant_colour` (static): every bin with `tau > 0` has the same colour, so `tau*c = tau *
-    colour()` and the renderer looks up the extinction channel alone (a quarter of the table
+    `constant_color` (static): every bin with `tau > 0` has the same colour, so `tau*c = tau *
+    color()` and the renderer looks up the extinction channel alone (a quarter of the table
     reads). `integral_table` sets it from concrete values only, never under a trace: a TF whose
     parameters are traced (`grad`, `jit` over the TF, fitting) keeps the general path.
     """
@@ -77,11 +77,11 @@ class IntegralTable(eqx.Module):
     tau_scale: Float[Array, ""]
     domain: tuple[tuple[float, float], ...] = eqx.field(static=True)
     shape: tuple[int, ...] = eqx.field(static=True)
-    constant_colour: bool = eqx.field(static=True, default=False, kw_only=True)
+    constant_color: bool = eqx.field(static=True, default=False, kw_only=True)
 
-    def colour(self) -> Float[Array, "3"]:
+    def color(self) -> Float[Array, "3"]:
         """The colour `(3,)` of the bin with the largest `tau` (`tau*c / tau` there; 0 for an
-        all-zero table): the TF's colour when `constant_colour` is set."""
+        all-zero table): the TF's colour when `constant_color` is set."""
         flat = self.table.reshape(-1, 4)
         row = flat[jnp.argmax(flat[:, 0])]
         tau = row[0]
@@ -117,8 +117,8 @@ class IntegralTable(eqx.Module):
 
     @property
     def lookup_channels(self) -> int:
-        """The table channels a lookup needs: 1 (the extinction) with `constant_colour`, else 4."""
-        return 1 if self.constant_colour else 4
+        """The table channels a lookup needs: 1 (the extinction) with `constant_color`, else 4."""
+        return 1 if self.constant_color else 4
 
 
 def _per_field(values, like: Array) -> Array:
@@ -135,7 +135,7 @@ def integral_table(tf: AbstractTF | TFTable) -> IntegralTable:
         raise ValueError(f"tf must be a transfer function or a TFTable, got {type(tf).__name__}")
     prefix, scale = prefix_tables(t.tau, t.tau_c)
     return IntegralTable(prefix, scale, t.domain, t.shape,
-                         constant_colour=_has_constant_colour(t.tau, t.tau_c))
+                         constant_color=_has_constant_color(t.tau, t.tau_c))
 
 
 @jax.jit
@@ -157,7 +157,7 @@ def prefix_tables(tau, tau_c):
     return tuple(prefix), jnp.where(tmax > 0, tmax, jnp.ones_like(tmax))
 
 
-def _has_constant_colour(tau, tau_c, rtol: float = 1e-6) -> bool:
+def _has_constant_color(tau, tau_c, rtol: float = 1e-6) -> bool:
     """Whether concrete `tau` `(*bins)` and `tau_c` `(*bins, 3)` have one colour wherever
     `tau > 0`: `|tau*c - tau * c_0| <= rtol * max(tau*c)` with `c_0` the colour of the densest
     bin. False for traced values (the answer must be known at trace time)."""

@@ -109,7 +109,7 @@ def _optical_scale(d, s_mid, surfaceness, gradient, dtype):
     return d * surfaceness.extinction_scale(s_mid, gradient)
 
 
-def colour_from_means(
+def color_from_means(
     mean: Float[Array, "*b 4"],
     d: Float[Array, "*b"],
     *,
@@ -125,13 +125,13 @@ def colour_from_means(
     if mean.ndim < 1 or mean.shape[-1] != 4:
         raise ValueError(f"mean must have shape (..., 4) (mean tau, mean tau*c), got {mean.shape}")
     d = _check_length(d, mean.shape[:-1])
-    rgb, alpha = colour_planes(mean[..., 0], [mean[..., c] for c in (1, 2, 3)], d,
+    rgb, alpha = color_planes(mean[..., 0], [mean[..., c] for c in (1, 2, 3)], d,
                                formula=formula, eps_abs=eps_abs)
     return jnp.stack(rgb, axis=-1), alpha
 
 
-def colour_planes(mt, mk, d, *, formula: str = "kraus", eps_abs=0.0):
-    """`colour_from_means` with one array per channel: `mt` `(...)` mean extinction, `mk` a list
+def color_planes(mt, mk, d, *, formula: str = "kraus", eps_abs=0.0):
+    """`color_from_means` with one array per channel: `mt` `(...)` mean extinction, `mk` a list
     of 3 arrays `(...)` (mean `tau*c`), `d` `(...)`. Returns `((r, g, b), alpha)`, arrays
     `(...)`. The one place of paper Eq. 3-4/11 (opacity), Eq. 5-6 (Engel) and Eq. 7-8/12 (the
     robust eps-ratio); the means stand for Eq. 3, 5 and 7's integrals over the segment."""
@@ -207,17 +207,17 @@ def preintegrate_box_planes(table: IntegralTable, s_min, s_max, d, *, formula, e
     dt = mean[0].dtype
     d_eff = _optical_scale(d, 0.5 * (s_min + s_max), surfaceness, gradient, dt)
     d_eff = jnp.broadcast_to(d_eff, mean[0].shape)
-    return colour_planes(mean[0], colour_means(table, mean), d_eff, formula=formula,
+    return color_planes(mean[0], color_means(table, mean), d_eff, formula=formula,
                          eps_abs=jnp.asarray(eps_abs, dt))
 
 
-def colour_means(table: IntegralTable, mean: tuple) -> list:
+def color_means(table: IntegralTable, mean: tuple) -> list:
     """The three `mean tau*c` planes from the looked-up means `mean` (4 planes; 1 plane, the
-    extinction, when `table.constant_colour`: then `mean tau*c = colour * mean tau`)."""
-    if table.constant_colour:
+    extinction, when `table.constant_color`: then `mean tau*c = colour * mean tau`)."""
+    if table.constant_color:
         # loop-invariant: XLA computes this argmax once, outside the renderer's slice loops
         # (seen in the optimised HLO of a view-aligned post render)
-        c = table.colour().astype(mean[0].dtype)
+        c = table.color().astype(mean[0].dtype)
         return [mean[0] * c[k] for k in range(3)]
     return list(mean[1:])
 
@@ -355,5 +355,5 @@ def exact_segment_unchecked(table, s_front, s_back, d, *, max_cuts=None):
     return rgb, alpha
 
 
-__all__ = ["FORMULAS", "IntegralTable", "colour_from_means", "exact_segment", "preintegrate",
+__all__ = ["FORMULAS", "IntegralTable", "color_from_means", "exact_segment", "preintegrate",
            "preintegrate_box"]

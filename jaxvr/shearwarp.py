@@ -150,7 +150,7 @@ def _sample_window(buf, k_local, c_i, c_j, n_i, n_j, m, off):
             y = c_j + q / m
             wj, yj = y - jnp.floor(y), (jnp.floor(y) + off[1]).astype(jnp.int32)
             # 8 dynamic windows with scalar weights: XLA fuses each into the sum (a window
-            # blended through static sub-slices of one larger window ran 15x slower)
+            # blended through static sub-slices of a larger one is far slower, docs/tuning.md)
             val = 0.0
             for dk, wk in ((0, 1 - t), (1, t)):
                 for di, wa in ((0, 1 - wi), (1, wi)):
@@ -204,7 +204,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method,
     forward = va > 0
     step = (nk - 1) / (n_s - 1)
     # A chunk spans at most ~16 voxel slices: its window and slab buffer grow with the span
-    # (Marschner-Lobb 128^3, 32 slices, 256^2: 0.023 s with 4 slices per chunk, 0.043 s with 16)
+    # (docs/tuning.md)
     chunk = max(2, min(chunk, int(round(16 / step))))
     ts = jnp.arange(n_s, dtype=dt)
     kpos = jnp.where(forward, ts * step, (nk - 1) - ts * step)  # front to back

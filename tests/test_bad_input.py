@@ -157,7 +157,7 @@ CASES = {
     "preintegrate exact, d of another shape": (lambda: seg(formula="exact", d=np.ones(3)), "d"),
     "exact_segment d of another shape": (lambda: jaxvr.exact_segment(
         TF1, np.full((2, 1), 0.2), np.full((2, 1), 0.6), np.ones(3)), "d"),
-    "colour_from_means 3 channels": (lambda: jaxvr.colour_from_means(jnp.ones((2, 3)),
+    "color_from_means 3 channels": (lambda: jaxvr.color_from_means(jnp.ones((2, 3)),
                                                                      jnp.ones(2)), "mean"),
     "box_integral mismatched corners": (lambda: jaxvr.box_integral(
         TF1, jnp.zeros((3, 1)), jnp.ones((2, 1))), "s_lo"),

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import jaxvr
-from jaxvr.fit import (
+from jaxvr.fitting import (
     CGLS,
     FIT_SCHEDULE,
     SOLVERS,
@@ -31,7 +31,7 @@ from jaxvr.fit import (
     load_checkpoint,
     to_bounded,
 )
-from jaxvr.fit._objective import as_regularizers, check_views
+from jaxvr.fitting._objective import as_regularizers, check_views
 
 from .helpers import assert_close, assert_finite, fd_jvp
 

@@ -99,12 +99,12 @@ def test_the_crossing_check_sees_each_kind(tmp_path):
     # the check itself: each kind of crossing in a throwaway module inside the tree is caught
     probe = PACKAGE / "runner" / "_layout_probe.py"
     probe.write_text("from ..integrals import _per_field\nfrom .. import integrals\n"
-                     "x = integrals._has_constant_colour\nfrom ..integrals import box_mean\n")
+                     "x = integrals._has_constant_color\nfrom ..integrals import box_mean\n")
     try:
         found = crossings(probe)
     finally:
         probe.unlink()
-    assert len(found) == 2 and "_per_field" in found[0] and "_has_constant_colour" in found[1]
+    assert len(found) == 2 and "_per_field" in found[0] and "_has_constant_color" in found[1]
     outside = ROOT / "experiments" / "_layout_probe.py"
     outside.write_text("from jaxvr import _tiling\nimport jaxvr._render\n")
     try:
@@ -184,11 +184,8 @@ def test_each_module_states_its_concern_and_stays_small(path):
     assert n <= limit, f"{path.relative_to(ROOT)}: {n} lines (at most {limit})"
 
 
-# modules still over 600 lines, with the length they may not grow past (issue 26's remaining
-# splits: file formats, camera files, TF files, the config schema, paper.py's kinds, fit)
-OVER_LIMIT = {"jaxvr/io.py": 906, "jaxvr/views.py": 913, "jaxvr/tf/_files.py": 733,
-              "jaxvr/runner/config.py": 748, "jaxvr/runner/kinds/paper.py": 620,
-              "jaxvr/fit/_fit.py": 665}
+# modules allowed over 600 lines, with the length they may not grow past: none today
+OVER_LIMIT: dict[str, int] = {}
 
 
 # docs/architecture.md's layers: a module imports from its own layer or below, never above
@@ -199,8 +196,8 @@ LAYERS = {
     4: ("jaxvr._slicing", "jaxvr._skipping", "jaxvr._classify", "jaxvr._march", "jaxvr._tiling",
         "jaxvr.shearwarp"),
     5: ("jaxvr._render", "jaxvr.reference", "jaxvr.sharding", "jaxvr.internals"),
-    6: ("jaxvr.fit", "jaxvr.io", "jaxvr.views", "jaxvr.datasets", "jaxvr.metrics",
-        "jaxvr.peers"),
+    6: ("jaxvr.fitting", "jaxvr.io", "jaxvr._volume_files", "jaxvr.views", "jaxvr._view_images",
+        "jaxvr._camera_files", "jaxvr.datasets", "jaxvr.metrics", "jaxvr.peers"),
     7: ("jaxvr.runner", "jaxvr.cli", "jaxvr"),
 }
 

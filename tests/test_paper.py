@@ -11,7 +11,7 @@ import pytest
 import jaxvr
 from jaxvr import runner
 from jaxvr.runner.config import ConfigError, parse_config
-from jaxvr.runner.kinds import paper
+from jaxvr.runner.kinds import _paper_scenes as paper  # the scenes and measures
 
 needs_ct = pytest.mark.skipif(
     not os.path.exists(jaxvr.datasets.CT_HEAD_PATH),

@@ -792,14 +792,14 @@ def test_constant_colour_is_detected_on_concrete_tables_only():
 
     one = jaxvr.Grid.from_table(jnp.asarray([0.0, 2.0, 0.0, 5.0]), jnp.tile(
         jnp.asarray([[0.9, 0.5, 0.1]]), (4, 1)), domain=[(0, 1)], parameterization="bounded")
-    assert integral_table(one).constant_colour
-    assert not integral_table(step_tf()).constant_colour  # a colour ramp
+    assert integral_table(one).constant_color
+    assert not integral_table(step_tf()).constant_color  # a colour ramp
     seen = []
 
     @jax.jit
     def traced(tf):
         t = integral_table(tf)
-        seen.append(t.constant_colour)
+        seen.append(t.constant_color)
         return t.tau_scale
 
     traced(one)
@@ -820,9 +820,9 @@ def test_constant_colour_path_leaves_the_image_unchanged(method, slicing):
                                jnp.tile(jnp.asarray([[0.8, 0.6, 0.2]]), (32, 1)),
                                domain=[(0, 1)], parameterization="bounded")
     fast = integral_table(tf)
-    assert fast.constant_colour
+    assert fast.constant_color
     general = IntegralTable(fast.prefix, fast.tau_scale, fast.domain, fast.shape,
-                            constant_colour=False)
+                            constant_color=False)
     cam = look_at((2.0, -1.5, 1.2), (0, 0, 0), image_size=(20, 20), width=2.2)
     kw = dict(method=method, n_slices=24, slicing=slicing)
     a, b = render(vol, fast, cam, **kw), render(vol, general, cam, **kw)

@@ -276,9 +276,8 @@ class RunContext:
         result["unit_seconds"] = time.perf_counter() - t0
         write_json(path, result)
         self.computed += 1
-        # Units compile programs of their own: free them. XLA's CPU backend maps ~200 memory
-        # regions per compiled program and Linux allows 65530 per process by default
-        # (vm.max_map_count), so a sweep that kept every program crashed after ~270 of them.
+        # Units compile programs of their own: free them. XLA's CPU backend maps memory regions
+        # per compiled program up to Linux's per-process limit (docs/tuning.md).
         jax.clear_caches()
         return result
 

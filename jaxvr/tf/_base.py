@@ -133,6 +133,15 @@ class AbstractTF(eqx.Module):
     def ndim(self) -> int:
         """Number of TF dimensions F."""
 
+    def bounded(self) -> "AbstractTF":
+        """The same TF with `parameterization="bounded"` (physical values as raw parameters,
+        box bounds from `bounds()`), for jaxopt's box-constrained solvers: the same table. A
+        bounded TF returns itself; a kind that cannot convert raises `ValueError`."""
+        if getattr(self, "parameterization", "bounded") == "bounded":
+            return self
+        raise ValueError(f"a {type(self).__name__} with parameterization="
+                         f"{self.parameterization!r} cannot be converted to 'bounded'")
+
     @abc.abstractmethod
     def bounds(self) -> tuple["AbstractTF", "AbstractTF"]:
         """`(lower, upper)`: two copies of this module holding elementwise bounds of every array

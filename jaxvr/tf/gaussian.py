@@ -130,6 +130,18 @@ class GaussianMixture(AbstractTF):
         tau, tau_c = self.evaluate(grid)
         return TFTable(tau, tau_c, self.domain)
 
+    def bounded(self) -> "GaussianMixture":
+        """This mixture with `parameterization="bounded"` (covariances `(K, F, F)`, amplitudes
+        `(K,)`, colours `(K, 3)` as given to the constructor), the same table."""
+        if self.parameterization == "bounded":
+            return self
+        l = np.asarray(self.scale_tril(), np.float64)
+        cov = l @ np.swapaxes(l, -1, -2)
+        amp = np.asarray(jax.nn.softplus(self.raw_amplitude), np.float64)
+        col = np.asarray(jax.nn.sigmoid(self.raw_color), np.float64)
+        return GaussianMixture(self.means, cov, amp, col, domain=self.domain,
+                               resolution=self.resolution, parameterization="bounded")
+
     def bounds(self) -> tuple["GaussianMixture", "GaussianMixture"]:
         """Box bounds for jaxopt (bounded: amplitude >= 0, colour in [0, 1], Cholesky diagonal
         >= 1e-6 of the domain width; means and off-diagonals free)."""

@@ -129,6 +129,14 @@ class Grid(AbstractTF):
         c = unit_interval(self.raw_color, self.parameterization)
         return TFTable(tau, tau[..., None] * c, self.domain)
 
+    def bounded(self) -> "Grid":
+        """This grid with `parameterization="bounded"`: tau and colour `(R..., )`, `(R..., 3)`
+        as raw parameters, the same table."""
+        if self.parameterization == "bounded":
+            return self
+        return Grid(jax.nn.softplus(self.raw_tau), jax.nn.sigmoid(self.raw_color), self.domain,
+                    parameterization="bounded")
+
     def bounds(self) -> tuple["Grid", "Grid"]:
         """Box bounds for jaxopt: `tau in [0, inf)`, `c in [0, 1]` (bounded); unbounded under
         softplus."""

@@ -99,6 +99,17 @@ class PiecewiseLinear(AbstractTF):
         c = jnp.stack([jnp.interp(x, xp, c_k[:, i]) for i in range(3)], axis=-1)
         return TFTable(tau, tau[:, None] * c, self.domain)
 
+    def bounded(self) -> "PiecewiseLinear":
+        """This TF with `parameterization="bounded"` (positions, tau `(P,)` and colours
+        `(P, 3)` as physical values), the same table."""
+        if self.parameterization == "bounded":
+            return self
+        return PiecewiseLinear(np.asarray(self.positions(), np.float64),
+                               np.asarray(jax.nn.softplus(self.raw_tau), np.float64),
+                               np.asarray(jax.nn.sigmoid(self.raw_color), np.float64),
+                               domain=self.domain, resolution=self.resolution,
+                               parameterization="bounded", dtype=self.raw_tau.dtype)
+
     def bounds(self) -> tuple["PiecewiseLinear", "PiecewiseLinear"]:
         """Box bounds for jaxopt (bounded: positions in the domain, tau >= 0, c in [0, 1])."""
         lo = full_like_tree(self, lambda x: jnp.full_like(x, -jnp.inf))

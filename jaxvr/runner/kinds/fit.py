@@ -34,7 +34,7 @@ def _cameras(n_train, n_val, image_size, dt):
 
 
 def run(ctx, cfg):
-    from jaxvr.fit import fit as fit_tf
+    from jaxvr.fitting import fit as fit_tf
 
     sc, fc = cfg.scene, cfg.fit
     scene = make_scene(sc)

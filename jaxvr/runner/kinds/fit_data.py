@@ -202,7 +202,7 @@ def plot_tf(fig, tf, *, field_names, tau_max=None, title=""):
 
 def run(ctx, cfg):
     """The `fit` kind on a `data` section (see the module docstring)."""
-    from jaxvr.fit import fit as fit_tf
+    from jaxvr.fitting import fit as fit_tf
 
     d, fc = cfg.data, cfg.fit
     vol, ranges = load_volume(d)

@@ -12,7 +12,6 @@ uninterrupted run would have taken.
 
 import collections
 import dataclasses
-import json
 import math
 import os
 import tempfile
@@ -27,16 +26,14 @@ import numpy as np
 import optimistix as optx
 
 from .. import _checks
-from .._files import atomic_write
 from .._render import METHODS, Integration, Schedule, render_values
 from ..camera import Camera
-from ..integrals import box_mean, check_fields, integral_table
+from ..integrals import check_fields
 from ..sharding import device_mesh
 from ..tf._base import AbstractTF, TFTable
-from ..tf.gaussian import GaussianMixture
-from ..tf.grid import Grid
-from ..tf.piecewise import PiecewiseLinear
 from ..volume import Volume
+from ._checkpoint import load_checkpoint, restore, save_checkpoint
+from ._metrics import image_metrics, tf_error
 from ._objective import (
     LEAST_SQUARES_LOSSES,
     LOSSES,
@@ -53,12 +50,11 @@ from ._solvers import BOUNDED_SOLVERS, CONVERGED, FAILED, make_driver
 
 # The schedule fits render with unless given one: one tile per image and no empty-space
 # skipping. A fitted TF (softplus) is never exactly empty, so skipping cannot skip, and it
-# renders batched views one after another; tiles pad small images to a whole tile (8 views at
-# 16^2 with 64-pixel tiles took 8.6-12x the time, docs/fit.md).
+# renders batched views one after another; tiles pad small images to a whole tile
+# (docs/tuning.md).
 FIT_SCHEDULE = Schedule(tile=None, skip_empty=False)
 
 STATUSES = ("converged", "max_steps", "failed", "nonfinite", "interrupted", "stopped")
-CHECKPOINT_FORMAT = "jaxvr.fit/1"
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,138 +191,8 @@ def _compiled(fn, *args):
 # checkpoints
 
 
-def _leaves(tree) -> list[np.ndarray]:
-    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
-
-
-def save_checkpoint(path, *, y, state, step: int, history: dict, best_y, best_loss: float,
-                    best_step: int, meta: dict) -> str:
-    """Write a fit checkpoint atomically (`np.savez` to a temporary file, then `os.replace`):
-    raw parameter leaves, solver-state leaves, best iterate, step and history `(steps,)`."""
-    path = os.fspath(path)
-    arrays = {"format": np.asarray(CHECKPOINT_FORMAT), "meta": np.asarray(json.dumps(meta)),
-              "step": np.asarray(step), "best_loss": np.asarray(best_loss),
-              "best_step": np.asarray(best_step)}
-    for i, x in enumerate(_leaves(y)):
-        arrays[f"param_{i}"] = x
-    for i, x in enumerate(_leaves(best_y)):
-        arrays[f"best_param_{i}"] = x
-    for i, x in enumerate(_leaves(state)):
-        arrays[f"state_{i}"] = x
-    for k, v in history.items():
-        arrays[f"history_{k}"] = np.asarray(v, np.float64)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-
-    def write(tmp):
-        with open(tmp, "wb") as f:  # a file object: np.savez appends no ".npz" to the name
-            np.savez(f, **arrays)
-
-    atomic_write(path, write)
-    return path
-
-
-def load_checkpoint(path) -> dict:
-    """Read a checkpoint written by `fit`: `{"meta", "step", "params", "state", "best_params",
-    "best_loss", "best_step", "history"}` (leaves as NumPy lists, history `(steps,)` arrays)."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"resume: checkpoint {path} does not exist")
-    with np.load(path, allow_pickle=False) as z:
-        if "format" not in z or str(z["format"]) != CHECKPOINT_FORMAT:
-            raise ValueError(f"resume: {path} is not a jaxvr fit checkpoint")
-        keys = list(z.keys())
-
-        def group(prefix):
-            idx = sorted(int(k[len(prefix):]) for k in keys if k.startswith(prefix)
-                         and k[len(prefix):].isdigit())
-            return [z[f"{prefix}{i}"] for i in idx]
-
-        return {
-            "meta": json.loads(str(z["meta"])), "step": int(z["step"]),
-            "params": group("param_"), "state": group("state_"),
-            "best_params": group("best_param_"), "best_loss": float(z["best_loss"]),
-            "best_step": int(z["best_step"]),
-            "history": {k[len("history_"):]: z[k] for k in keys if k.startswith("history_")},
-        }
-
-
-def _restore(template, leaves, what: str):
-    t_leaves, treedef = jax.tree_util.tree_flatten(template)
-    if len(t_leaves) != len(leaves):
-        raise ValueError(f"resume: checkpoint has {len(leaves)} {what} arrays, this fit has "
-                         f"{len(t_leaves)}")
-    out = []
-    for t, x in zip(t_leaves, leaves, strict=True):
-        if tuple(t.shape) != tuple(x.shape):
-            raise ValueError(f"resume: {what} array of shape {x.shape} in the checkpoint, "
-                             f"{tuple(t.shape)} in this fit")
-        out.append(jnp.asarray(x, dtype=t.dtype))
-    return jax.tree_util.tree_unflatten(treedef, out)
-
-
 # --------------------------------------------------------------------------------------------
 # metrics
-
-
-def _win_size(h: int, w: int) -> int:
-    s = min(7, h, w)
-    return s if s % 2 == 1 else s - 1
-
-
-def image_metrics(renders: np.ndarray, targets: np.ndarray) -> dict:
-    """PSNR (dB, peak 1) and SSIM (scikit-image) of renders vs targets `(N, H, W, C)`:
-    pooled over views (`psnr` from the mean squared error of all views) and per view `(N,)`."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-
-    r = np.asarray(renders, np.float64)
-    t = np.asarray(targets, np.float64)
-    mse = float(np.mean((r - t) ** 2))
-    psnr = math.inf if mse == 0 else -10 * math.log10(mse)
-    h, w = t.shape[1:3]
-    ws = _win_size(h, w)
-    per_psnr, per_ssim = [], []
-    for a, b in zip(r, t, strict=True):
-        if np.array_equal(a, b):
-            per_psnr.append(math.inf)
-        else:
-            per_psnr.append(float(peak_signal_noise_ratio(b, a, data_range=1.0)))
-        if ws >= 3:
-            per_ssim.append(float(structural_similarity(b, a, data_range=1.0, channel_axis=-1,
-                                                        win_size=ws)))
-        else:
-            per_ssim.append(math.nan)
-    return {"psnr": psnr, "ssim": float(np.mean(per_ssim)),
-            "psnr_per_view": np.asarray(per_psnr), "ssim_per_view": np.asarray(per_ssim)}
-
-
-def tf_error(fitted: AbstractTF, truth, *, volume: Volume | None = None) -> dict:
-    """Relative RMS error of the fitted table against `truth` (a TF or `TFTable`): the
-    ground truth's exact mean over each fitted bin (`box_mean` of its integral table) vs the
-    fitted `(tau, tau*c)` `(R..., 4)`, normalised by the ground truth's largest `tau`. With
-    `volume`, also weighted by the fraction of voxels whose values fall in each bin
-    (`*_occupied`)."""
-    ft = fitted.table()
-    gt = integral_table(truth)
-    edges = [np.linspace(lo, hi, r + 1) for (lo, hi), r in zip(ft.domain, ft.shape, strict=True)]
-    lo = np.stack(np.meshgrid(*[e[:-1] for e in edges], indexing="ij"), axis=-1)
-    hi = np.stack(np.meshgrid(*[e[1:] for e in edges], indexing="ij"), axis=-1)
-    dt = gt.table.dtype
-    g = np.asarray(box_mean(gt, jnp.asarray(lo, dt), jnp.asarray(hi, dt)), np.float64)
-    f = np.concatenate([np.asarray(ft.tau, np.float64)[..., None],
-                        np.asarray(ft.tau_c, np.float64)], axis=-1)
-    scale = float(np.max(g[..., 0]))
-    scale = scale if scale > 0 else 1.0
-    err = (f - g) / scale
-    out = {"tau_rmse": float(np.sqrt(np.mean(err[..., 0] ** 2))),
-           "tau_c_rmse": float(np.sqrt(np.mean(err[..., 1:] ** 2)))}
-    if volume is not None:
-        samples = np.asarray(volume.fields, np.float64).reshape(volume.n_fields, -1).T
-        clipped = [np.clip(samples[:, i], e[0], e[-1]) for i, e in enumerate(edges)]
-        counts, _ = np.histogramdd(np.stack(clipped, axis=-1), bins=edges)
-        w = counts / counts.sum()
-        out["tau_rmse_occupied"] = float(np.sqrt(np.sum(w * err[..., 0] ** 2)))
-        out["tau_c_rmse_occupied"] = float(np.sqrt(np.sum(w[..., None] * err[..., 1:] ** 2) / 3))
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -336,28 +202,13 @@ def tf_error(fitted: AbstractTF, truth, *, volume: Volume | None = None) -> dict
 def to_bounded(tf: AbstractTF) -> AbstractTF:
     """The same TF with `parameterization="bounded"` (physical values as raw parameters, box
     bounds from `bounds()`), for jaxopt's box-constrained solvers: the same table `(R..., 4)`.
-    Grid, GaussianMixture and PiecewiseLinear convert; bounded TFs are returned as they are."""
-    if getattr(tf, "parameterization", "bounded") == "bounded":
-        return tf
-    if isinstance(tf, Grid):
-        tau = jax.nn.softplus(tf.raw_tau)
-        c = jax.nn.sigmoid(tf.raw_color)
-        return Grid(tau, c, tf.domain, parameterization="bounded")
-    if isinstance(tf, GaussianMixture):
-        l = np.asarray(tf.scale_tril(), np.float64)
-        cov = l @ np.swapaxes(l, -1, -2)
-        amp = np.asarray(jax.nn.softplus(tf.raw_amplitude), np.float64)
-        col = np.asarray(jax.nn.sigmoid(tf.raw_color), np.float64)
-        return GaussianMixture(tf.means, cov, amp, col, domain=tf.domain,
-                               resolution=tf.resolution, parameterization="bounded")
-    if isinstance(tf, PiecewiseLinear):
-        pos = np.asarray(tf.positions(), np.float64)
-        return PiecewiseLinear(pos, np.asarray(jax.nn.softplus(tf.raw_tau), np.float64),
-                               np.asarray(jax.nn.sigmoid(tf.raw_color), np.float64),
-                               domain=tf.domain, resolution=tf.resolution,
-                               parameterization="bounded", dtype=tf.raw_tau.dtype)
-    raise ValueError(f"solvers {BOUNDED_SOLVERS} need a TF with parameterization='bounded'; "
-                     f"cannot convert a {type(tf).__name__} automatically")
+    Each TF class converts itself (`bounded()`: Grid, GaussianMixture and PiecewiseLinear);
+    bounded TFs are returned as they are."""
+    try:
+        return tf.bounded()
+    except ValueError as err:
+        raise ValueError(f"solvers {BOUNDED_SOLVERS} need a TF with parameterization="
+                         f"'bounded': {err}") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -543,13 +394,13 @@ def fit(
     resumed_note = ""
     if resume is not None:
         ck = load_checkpoint(resume)
-        y = _restore(y, ck["params"], "parameter")
-        best_y = _restore(y, ck["best_params"], "parameter")
+        y = restore(y, ck["params"], "parameter")
+        best_y = restore(y, ck["best_params"], "parameter")
         best_loss, best_step, start = ck["best_loss"], ck["best_step"], ck["step"]
         for k in history:
             history[k] = list(np.asarray(ck["history"].get(k, np.full(start, np.nan))))
         if ck["meta"].get("solver") == driver.name:
-            state = _restore(state, ck["state"], "solver-state")
+            state = restore(state, ck["state"], "solver-state")
             resumed_note = f" (resumed at step {start} from {os.fspath(resume)})"
         else:
             state = init_c(driver, objective, y)
