@@ -108,15 +108,24 @@ def chunked_slabs(depths, method: str, chunk: int):
         z0s, z1s, zs = jnp.concatenate([first, mids]), jnp.concatenate([mids, last]), depths
     else:
         z0s, z1s, zs = depths[:-1], depths[1:], depths[1:]
-    n_steps = zs.shape[0]
-    n_chunks = -(-n_steps // chunk)
-    pad = n_chunks * chunk - n_steps
-    if pad:
-        tail = jnp.broadcast_to(z1s[-1:], (pad,))
-        zs, z0s, z1s = (jnp.concatenate([x, tail]) for x in (zs, z0s, z1s))
-    zs_c, z0_c, z1_c = (x.reshape(n_chunks, chunk) for x in (zs, z0s, z1s))
-    zn_c = jnp.concatenate([zs[1:], zs[-1:]]).reshape(n_chunks, chunk)
+    zs_c, z0_c, z1_c, zn_c = in_chunks(chunk, z1s[-1:], zs, z0s, z1s)
     return zs_c, zn_c, z0_c, z1_c
 
 
-__all__ = ["bounding_sphere", "chunked_slabs", "ray_box", "resolve_depths", "slice_depths"]
+def in_chunks(chunk: int, fill, *steps):
+    """Per-step arrays `(n,)` in chunks of `chunk` steps, each `(C, K)` (`C = ceil(n / K)`):
+    padded with `fill` `(1,)` to whole chunks (padded steps are empty), then the first array's
+    next-step values (shifted by one, its last repeated). Shared by both slicings."""
+    n = steps[0].shape[0]
+    n_chunks = -(-n // chunk)
+    pad = n_chunks * chunk - n
+    if pad:
+        tail = jnp.broadcast_to(fill, (pad,))
+        steps = tuple(jnp.concatenate([x, tail]) for x in steps)
+    z = steps[0]
+    return tuple(x.reshape(n_chunks, chunk)
+                 for x in (*steps, jnp.concatenate([z[1:], z[-1:]])))
+
+
+__all__ = ["bounding_sphere", "chunked_slabs", "in_chunks", "ray_box", "resolve_depths",
+           "slice_depths"]

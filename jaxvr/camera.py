@@ -60,6 +60,31 @@ class Camera(eqx.Module):
             if not jnp.issubdtype(jnp.result_type(getattr(self, name)), jnp.floating):
                 raise ValueError(f"{name} must be a floating array, got "
                                  f"{jnp.result_type(getattr(self, name))}")
+        self._check_values()
+
+    def _check_values(self):
+        """Concrete values (traced ones cannot be checked): finite, `pixel_size > 0`, and
+        `forward`, `right`, `up` orthonormal (to 1e-3, as `look_at` builds them): a NaN eye
+        renders NaN, a zero `forward` a blank image, a zero pixel every pixel down one ray."""
+        arrays = {k: getattr(self, k) for k in ("eye", "forward", "right", "up", "pixel_size")}
+        if any(_checks.is_tracer(v) for v in arrays.values()):
+            return
+        v = {k: np.asarray(x, np.float64) for k, x in arrays.items()}
+        for k, x in v.items():
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"camera {k} must be finite, got {x}")
+        if not np.all(v["pixel_size"] > 0):
+            raise ValueError(f"camera pixel_size must be > 0, got {v['pixel_size']}")
+        for k in ("forward", "right", "up"):
+            n = np.linalg.norm(v[k], axis=-1)
+            if not np.all(np.abs(n - 1.0) <= 1e-3):
+                raise ValueError(f"camera {k} must be a unit vector (orthonormal axes, as "
+                                 f"look_at builds them), got length {n}")
+        for a, b in (("forward", "right"), ("forward", "up"), ("right", "up")):
+            d = np.abs(np.sum(v[a] * v[b], axis=-1))
+            if not np.all(d <= 1e-3):
+                raise ValueError(f"camera {a} and {b} must be orthonormal (as look_at builds "
+                                 f"them), got a dot product of {d}")
 
     @property
     def height(self) -> int:

@@ -32,47 +32,16 @@ def _info(_args) -> int:
 
 
 # the scenes `jaxvr render --scene` draws (`_scene`)
-RENDER_SCENES = ("default", "marschner_lobb", "ct_head")
 
 
 def _scene(name: str):
-    """Volume, TF and camera of a named scene."""
-    import jax.numpy as jnp
-    import numpy as np
+    """Volume, TF table and camera of the built-in scene `name`: the runner's registry
+    (`jaxvr.runner.scenes`, the same scenes a config names), at 256^2 and 64 TF bins."""
+    from jaxvr.runner.config import SceneConfig
+    from jaxvr.runner.scenes import make_scene
 
-    import jaxvr
-
-    if name == "ct_head":
-        vol = jaxvr.datasets.ct_head(downsample=2)
-        lo, hi = -1024.0, 2000.0
-        vol = vol.normalized(0, lo, hi)
-        tau = np.zeros(128, np.float32)
-        s = (np.arange(128) + 0.5) / 128 * (hi - lo) + lo
-        tau[(s > -400) & (s < 200)] = 0.8  # skin
-        tau[s > 500] = 40.0  # bone
-        col = np.where((s > 500)[:, None], [0.95, 0.92, 0.85], [0.9, 0.55, 0.45]).astype(np.float32)
-        tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(col), domain=[(0.0, 1.0)],
-                                   parameterization="bounded")
-        c = np.asarray(vol.center)
-        cam = jaxvr.look_at(c + np.array([0.0, -2.2, 0.4]) * vol.diagonal, c, up=(0, 0, 1),
-                            image_size=(256, 256), width=vol.diagonal * 0.8)
-        return vol, tf, cam
-    if name == "marschner_lobb":
-        vol = jaxvr.datasets.marschner_lobb(64)
-        tau = np.where((np.arange(64) + 0.5) / 64 > 0.5, 30.0, 0.0).astype(np.float32)
-        col = np.tile(np.array([[0.9, 0.7, 0.4]], np.float32), (64, 1))
-        tf = jaxvr.Grid.from_table(jnp.asarray(tau), jnp.asarray(col), domain=[(0.0, 1.0)],
-                                   parameterization="bounded")
-    else:
-        vol = jaxvr.datasets.default_scene(n=64)
-        gmax = float(vol.value_range(field=1)[1])
-        tf = jaxvr.GaussianMixture(
-            jnp.asarray([[0.5, 0.25 * gmax], [0.75, 0.1 * gmax]], jnp.float32),
-            np.array([[0.03, 0.1 * gmax], [0.05, 0.05 * gmax]]), [40.0, 10.0],
-            [[0.95, 0.6, 0.2], [0.2, 0.5, 0.95]], domain=[(0.0, 1.0), (0.0, gmax)],
-            resolution=(64, 64)).table()
-    cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(256, 256), width=2.9)
-    return vol, tf, cam
+    scene = make_scene(SceneConfig(name=name, size=64, downsample=2, image_size=256))
+    return scene.volume, scene.tf(64), scene.camera
 
 
 def _render(args) -> int:
@@ -440,7 +409,7 @@ def main(argv=None) -> int:
                    "or jaxvr.save_tf)")
     r.add_argument("--cameras", metavar="FILE", help="cameras file (VTK/ParaView JSON or "
                    "transforms.json): one image per camera, named as the file names them")
-    r.add_argument("--scene", choices=RENDER_SCENES, default=None,
+    r.add_argument("--scene", choices=SCENES, default=None,
                    help="built-in scene (default: default)")
     r.add_argument("--method", choices=METHODS, default="frustum", help="sampling method "
                    "(default frustum)")

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from . import _checks
 from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
 
@@ -161,7 +162,7 @@ def _has_constant_color(tau, tau_c, rtol: float = 1e-6) -> bool:
     """Whether concrete `tau` `(*bins)` and `tau_c` `(*bins, 3)` have one colour wherever
     `tau > 0`: `|tau*c - tau * c_0| <= rtol * max(tau*c)` with `c_0` the colour of the densest
     bin. False for traced values (the answer must be known at trace time)."""
-    if isinstance(tau, jax.core.Tracer) or isinstance(tau_c, jax.core.Tracer):
+    if _checks.is_tracer(tau) or _checks.is_tracer(tau_c):
         return False
     tau, tau_c = np.asarray(tau, np.float64), np.asarray(tau_c, np.float64)
     if not np.any(tau > 0):

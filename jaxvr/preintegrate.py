@@ -72,6 +72,10 @@ def _check_length(d, batch: tuple, name: str = "d"):
 def _check_values(table, s_a, s_b, lookup, names):
     """The two value arrays `(..., F)` checked (`check_box`; concrete values finite)."""
     s_a, s_b = jnp.asarray(s_a), jnp.asarray(s_b)
+    for s, name in zip((s_a, s_b), names, strict=True):
+        if not jnp.issubdtype(s.dtype, jnp.floating):
+            raise ValueError(f"{name} must be a float array (the field values), got dtype "
+                             f"{s.dtype}")
     check_box(table, s_a, s_b, lookup, names=names)
     _checks.finite(s_a, names[0])
     _checks.finite(s_b, names[1])

@@ -66,6 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
+from . import _checks
 from ._render import INTEGRATION_OPTIONS, SCHEDULE_OPTIONS, render, render_values
 from ._slicing import resolve_depths
 from ._tiling import resolve_tile
@@ -332,7 +333,7 @@ def render_sharded(
     h, w = cams.image_size
     # called eagerly: replicate the images (readable with np.asarray on every host); under a
     # trace (jit, grad) XLA lays them out as the consumer needs (a loss reduces per device)
-    replicate = not any(isinstance(x, jax.core.Tracer) for x in
+    replicate = not any(_checks.is_tracer(x) for x in
                         jax.tree_util.tree_leaves((volume, tf, cameras, render_kwargs)))
     if replicate:  # arrays committed to other devices: copy them onto every mesh device
         volume, tf, cams, kw = _onto_mesh((volume, tf, cams, kw), mesh)

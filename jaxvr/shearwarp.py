@@ -35,10 +35,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental.layout import Layout, with_layout_constraint
 
+from . import _checks
 from ._classify import Integration, classify
 from ._march import march_chunk
 from ._numerics import select_clip, select_max, select_min
 from ._skipping import BRICK, nonempty_bricks
+from ._slicing import in_chunks
 from ._tiling import Schedule
 from .camera import Camera
 from .preintegrate import absolute_eps
@@ -46,10 +48,6 @@ from .volume import Volume
 
 # slice axis (world x=0, y=1, z=2) -> the two in-slice world axes (i, j)
 _INPLANE = {0: (2, 1), 1: (2, 0), 2: (1, 0)}
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
 
 
 def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample: int):
@@ -60,7 +58,7 @@ def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample
     shape_xyz = volume.shape[::-1]
     sp = np.asarray(volume.spacing, np.float64)
     m = int(oversample)
-    concrete = _is_concrete(camera.forward)
+    concrete = not _checks.is_tracer(camera.forward)
     if concrete:
         fwd = np.asarray(camera.forward, np.float64).reshape(-1, 3)
         v = fwd / sp[None]
@@ -232,15 +230,9 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method,
     else:
         k_lo, k_hi = select_min(kpos[:-1], kpos[1:]), select_max(kpos[:-1], kpos[1:])
         zs, fronts = kpos[1:], kpos[:-1]
-    n_steps = zs.shape[0]
-    n_chunks = -(-n_steps // chunk)
-    pad = n_chunks * chunk - n_steps
-    if pad:  # padded steps: empty slabs at the last sample
-        zs, k_lo, k_hi, fronts = (jnp.concatenate([x, jnp.broadcast_to(zs[-1:], (pad,))])
-                                  for x in (zs, k_lo, k_hi, fronts))
-    zs_next = jnp.concatenate([zs[1:], zs[-1:]])
-    zs_c, zn_c, lo_c, hi_c, fr_c = (x.reshape(n_chunks, chunk)
-                                    for x in (zs, zs_next, k_lo, k_hi, fronts))
+    # padded steps: empty slabs at the last sample
+    zs_c, lo_c, hi_c, fr_c, zn_c = in_chunks(chunk, zs[-1:], zs, k_lo, k_hi, fronts)
+    n_chunks = zs_c.shape[0]
     if skip_empty:
         c_lo, c_hi = jnp.min(lo_c, 1) - 1.0, jnp.max(hi_c, 1) + 1.0
         active = jnp.any((nonempty_k[None, :, 1] >= c_lo[:, None])

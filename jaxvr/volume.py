@@ -20,13 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from . import _checks
+
 __all__ = ["Volume"]
 
 _MAX_FIELDS = 3
-
-
-def _is_tracer(x) -> bool:
-    return isinstance(x, jax.core.Tracer)
 
 
 def _float_dtype(x) -> jnp.dtype:
@@ -214,7 +212,7 @@ class Volume(eqx.Module):
             )
         if isinstance(arr, np.ndarray):
             bad = int(np.sum(~np.isfinite(arr)))
-        elif _is_tracer(arr):
+        elif _checks.is_tracer(arr):
             bad = 0  # values exist only at run time: not checked
         else:
             bad = int(_count_non_finite(arr))
@@ -400,7 +398,7 @@ class Volume(eqx.Module):
             points = np.asarray(points)
         if points.ndim < 1 or points.shape[-1] != 3:
             raise ValueError(f"points must have shape (..., 3) (world x, y, z); got {points.shape}")
-        if not _is_tracer(points) and not np.all(np.isfinite(np.asarray(points))):
+        if not _checks.is_tracer(points) and not np.all(np.isfinite(np.asarray(points))):
             raise ValueError("points contains NaN or Inf")
         return jnp.asarray(_as_field_array(points, self.dtype))
 

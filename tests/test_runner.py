@@ -277,14 +277,19 @@ def test_resume_by_directory_and_the_lock(tmp_path, monkeypatch):
     (d,) = tmp_path.iterdir()
     monkeypatch.undo()
     # a live process holds the lock: refused
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    hold = ("import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_CREAT | os.O_RDWR); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, str(os.getpid()).encode()); "
+            "print('locked', flush=True); time.sleep(30)")
+    sleeper = subprocess.Popen([sys.executable, "-c", hold, str(d / ".lock")],
+                               stdout=subprocess.PIPE, text=True)
     try:
-        (d / ".lock").write_text(str(sleeper.pid))
+        assert sleeper.stdout.readline().strip() == "locked"
         with pytest.raises(RunDirError, match=f"is in use by process {sleeper.pid}"):
             runner.resume(d, progress=False)
     finally:
         sleeper.kill()
         sleeper.wait()
+        sleeper.stdout.close()
     # its owner is dead now (a killed run): the lock is taken over
     assert runner.resume(d, progress=False) == d
     assert runner.read_status(d)["state"] == "complete"

@@ -3,6 +3,7 @@ read back to resume with the steps of an uninterrupted run."""
 
 import json
 import os
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +50,14 @@ def load_checkpoint(path) -> dict:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"resume: checkpoint {path} does not exist")
-    with np.load(path, allow_pickle=False) as z:
+    if not zipfile.is_zipfile(path):  # np.load would leave the file open on a bad zip
+        raise ValueError(f"resume: {path} is not a jaxvr fit checkpoint (not a .npz file)")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, zipfile.BadZipFile) as err:
+        raise ValueError(f"resume: {path} is not a jaxvr fit checkpoint (not a readable .npz: "
+                         f"{err})") from None
+    with z:
         if "format" not in z or str(z["format"]) != CHECKPOINT_FORMAT:
             raise ValueError(f"resume: {path} is not a jaxvr fit checkpoint")
         keys = list(z.keys())

@@ -17,6 +17,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import equinox as eqx
@@ -224,6 +225,18 @@ def _status_of(result) -> tuple[str, str]:
     return "failed", optx.RESULTS[result]
 
 
+def _check_checkpoint_path(checkpoint) -> None:
+    """`ValueError` naming `checkpoint` unless it can be written as a file: checked before the
+    first step, since a path that is a folder would fail only at the end, losing the fit."""
+    text = os.fspath(checkpoint)
+    path = Path(text)
+    if text.endswith((os.sep, "/")) or path.is_dir():
+        raise ValueError(f"checkpoint {text!r} is a folder: give a file path, e.g. "
+                         f"{os.path.join(text, 'fit.npz')!r}")
+    if not path.parent.is_dir():
+        raise ValueError(f"checkpoint {text!r}: its folder {str(path.parent)!r} does not exist")
+
+
 def fit(
     volume: Volume,
     cameras: Camera,
@@ -318,6 +331,8 @@ def fit(
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
     max_steps = _checks.count(max_steps, "max_steps", minimum=0)
     checkpoint_every = _checks.count(checkpoint_every, "checkpoint_every")
+    if checkpoint is not None:
+        _check_checkpoint_path(checkpoint)
     rtol = _checks.real(rtol, "rtol", lo=0)
     atol = _checks.real(atol, "atol", lo=0)
     if _checks.is_tracer(integration.eps):
@@ -478,6 +493,11 @@ def fit(
     renders = np.asarray(objective.render(best_y), np.float32)
     final_loss = float(objective.loss_value(best_y)) if not math.isfinite(best_loss) \
         else best_loss
+    if not math.isfinite(final_loss) and status in ("max_steps", "converged"):
+        # a solver may end its budget (or its test) without ever seeing a finite loss
+        status = "nonfinite"
+        message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: the "
+                   f"renders overflow or the TF is not finite") + resumed_note
     compared = (lambda im: np.asarray(composite(jnp.asarray(im), tuple(bg)))) \
         if loss.endswith("_over") else (lambda im: im)
     metrics = {}

@@ -136,45 +136,51 @@ def find_resumable(workdir, config_hash: str) -> Path | None:
     return max(found)[1] if found else None
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class RunLock:
-    """`<run>/.lock` holding the owner's pid, created exclusively; a dead owner's lock is taken
-    over (the run was killed)."""
+    """`<run>/.lock`: an exclusive `fcntl.flock` on the file, which holds the owner's pid (for
+    the message another process gets). The kernel drops the lock when its process dies, so a
+    killed run's lock is never stale; a lock whose file was replaced or removed between our
+    open and our lock is retried, and only the owner removes the file (under its lock)."""
 
     def __init__(self, run_dir: Path):
         self.path = run_dir / ".lock"
+        self.fd = None
 
     def __enter__(self):
-        for _ in range(2):
+        import fcntl
+
+        for _ in range(100):
+            fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
                 try:
-                    pid = int(self.path.read_text().strip() or 0)
+                    pid = int(os.pread(fd, 32, 0).decode().strip() or 0)
                 except (OSError, ValueError):
                     pid = 0
-                if pid and pid != os.getpid() and _pid_alive(pid):
-                    raise RunDirError(f"{self.path.parent} is in use by process {pid} (wait "
-                                      "for it, or start a separate run with `jaxvr run "
-                                      "--new`)") from None
-                self.path.unlink(missing_ok=True)
+                os.close(fd)
+                who = f"process {pid}" if pid else "another process"
+                raise RunDirError(f"{self.path.parent} is in use by {who} (wait for it, or "
+                                  "start a separate run with `jaxvr run --new`)") from None
+            try:  # the owner before us may have removed the file after our open: retry
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+            self.fd = fd
             return self
         raise RunDirError(f"could not lock {self.path.parent}")
 
     def __exit__(self, *exc):
-        self.path.unlink(missing_ok=True)
+        try:
+            self.path.unlink(missing_ok=True)  # ours: we hold the lock on this file
+        finally:
+            os.close(self.fd)  # releases the lock
+            self.fd = None
 
 
 class Table:

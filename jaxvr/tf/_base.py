@@ -96,7 +96,7 @@ class TFTable(eqx.Module):
         if 0 in self.tau.shape:
             raise ValueError(f"tau must have at least one bin per axis, got shape {self.tau.shape}")
         # concrete tables only (inside jit the values are unknown)
-        if not isinstance(self.tau, jax.core.Tracer):
+        if not _checks.is_tracer(self.tau):
             tau = np.asarray(self.tau)  # one read of each array
             if not np.all(np.isfinite(tau)):
                 raise ValueError("tau contains NaN or Inf")

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _checks
 from .._files import write_json
 from ._base import (
     AbstractTF,
@@ -86,7 +87,7 @@ def _kind(tf) -> str:
 
 
 def _encode(x, name: str) -> dict:
-    if isinstance(x, jax.core.Tracer):
+    if _checks.is_tracer(x):
         raise ValueError(f"{name} is traced (inside jit/grad/vmap): save concrete TFs only")
     arr = np.asarray(x)
     dt = str(arr.dtype)

@@ -45,7 +45,7 @@ class Grid(AbstractTF):
                              f"{self.raw_tau.shape}")
         for name, x in (("raw_tau", self.raw_tau), ("raw_color", self.raw_color)):
             # NaN only: bounds() holds infinite raw values
-            if not isinstance(x, jax.core.Tracer) and np.any(np.isnan(np.asarray(x))):
+            if not _checks.is_tracer(x) and np.any(np.isnan(np.asarray(x))):
                 raise ValueError(f"{name} contains NaN")
         if self.raw_color.shape != (*self.raw_tau.shape, 3):
             raise ValueError(
@@ -72,6 +72,10 @@ class Grid(AbstractTF):
         `dtype` defaults to `tau`'s float dtype (float32 for non-float input).
         """
         check_parameterization(parameterization)
+        if _checks.is_tracer(tau) or _checks.is_tracer(color):
+            raise ValueError("Grid.from_table converts concrete tables (with NumPy): inside "
+                             "jit/grad/vmap build Grid(raw_tau, raw_color, domain, "
+                             "parameterization='bounded') from your arrays instead")
         tau = as_float_array(tau, "tau", dtype)
         color = as_float_array(color, "color", tau.dtype)
         if tau.ndim not in (1, 2, 3) or 0 in tau.shape:

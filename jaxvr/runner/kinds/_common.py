@@ -38,6 +38,14 @@ def solver_options(fc, solver: str) -> dict:
     return {}
 
 
+def stop_if_interrupted(result) -> None:
+    """Re-raise a fit's Ctrl-C: a `FitResult` with status `"interrupted"` (its checkpoint
+    written) stops the run as interrupted, so that its unit is not committed and the next run
+    resumes the fit from the checkpoint instead of recording a partial result as done."""
+    if result.status == "interrupted":
+        raise KeyboardInterrupt(f"{result.solver}: {result.message}")
+
+
 def display(rgba, background=(1.0, 1.0, 1.0)) -> np.ndarray:
     """sRGB `(H, W, 3)` in [0, 1] of a premultiplied linear image over `background`."""
     import jaxvr.io

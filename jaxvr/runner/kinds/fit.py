@@ -18,7 +18,7 @@ import jaxvr
 
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import display, figure, plot_loss, solver_options
+from ._common import display, figure, plot_loss, solver_options, stop_if_interrupted
 
 
 def _cameras(n_train, n_val, image_size, dt):
@@ -72,6 +72,7 @@ def run(ctx, cfg):
                                    else bool(ctx.progress)),
                          validation=(val, vtgt) if val is not None else None,
                          ground_truth_tf=gt, **kw)
+            stop_if_interrupted(res)
             m = res.metrics
             images = {f"{uid}.view{i}": res.renders[i] for i in range(min(4, len(tgt)))}
             if res.val_renders is not None:

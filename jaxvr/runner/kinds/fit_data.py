@@ -29,7 +29,7 @@ from jaxvr import tf as tfs
 from jaxvr.views import load_views
 
 from ..rundir import Table
-from ._common import display, figure, plot_loss, solver_options
+from ._common import display, figure, plot_loss, solver_options, stop_if_interrupted
 
 # images without alpha are compared as RGB over the background: `fit.loss` + OVER (LOSSES)
 OVER = "_over"
@@ -252,6 +252,7 @@ def run(ctx, cfg):
                          checkpoint_every=fc.checkpoint_every,
                          resume=ckpt if ckpt.exists() else None, progress=progress,
                          validation=(val.cameras, vtgt) if val is not None else None, **kw)
+            stop_if_interrupted(res)
             written = export_tf(res.tf, ctx.dir / "tf", solver, field_names=names,
                                 unit_distance=unit, ranges=ranges)
             images = {f"{uid}.view{i}": im for i, im in enumerate(res.renders)}

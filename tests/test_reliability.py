@@ -1,0 +1,166 @@
+"""Faults a demanding user meets (issue 27): Ctrl-C during a run's fit, cameras built by hand,
+a checkpoint path that is a folder, two processes contending for a run directory's lock."""
+
+import multiprocessing as mp
+import os
+import time
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxvr
+import jaxvr.fitting
+from jaxvr import runner
+from jaxvr.runner.config import parse_config
+from jaxvr.runner.rundir import RunDirError, RunLock
+
+TINY_FIT = {
+    "kind": "fit", "name": "tinyfit",
+    "scene": {"name": "default", "size": 8, "image_size": 6, "tf_resolution": 8},
+    "fit": {"solvers": ["lm", "adam"], "method": "post", "n_slices": 6, "n_views": 2,
+            "validation_views": 0, "tf_resolution": 4, "max_steps": 4, "checkpoint_every": 1},
+}
+
+
+def test_ctrl_c_in_a_fit_stops_the_run_as_interrupted_and_it_resumes(tmp_path, monkeypatch):
+    real = jaxvr.fitting.fit
+
+    def interrupted_at_step_2(*args, **kw):
+        def cb(step, loss, tf):
+            if step == 2:
+                raise KeyboardInterrupt  # what Ctrl-C raises in the fit loop
+        return real(*args, callback=cb, **kw)
+
+    monkeypatch.setattr(jaxvr.fitting, "fit", interrupted_at_step_2)
+    cfg = parse_config(TINY_FIT)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(cfg, tmp_path, progress=False)
+    (d,) = tmp_path.iterdir()
+    assert runner.read_status(d)["state"] == "interrupted"
+    # the interrupted solver's unit is not committed; its checkpoint is there; adam never ran
+    assert not (d / "units" / "fit.lm.json").exists()
+    assert (d / "arrays" / "fit.lm.ckpt.npz").exists()
+    assert not (d / "units" / "fit.adam.json").exists()
+    monkeypatch.undo()
+    assert runner.run(cfg, tmp_path, progress=False) == d  # the same command resumes it
+    assert runner.read_status(d)["state"] == "complete"
+    lm = runner.rundir.read_json(d / "units" / "fit.lm.json")
+    assert lm["steps"] == 4 and lm["status"] != "interrupted"
+
+
+def cam(**change):
+    good = jaxvr.look_at((2.0, -1.3, 1.1), (0, 0, 0), image_size=(4, 4), width=3.0)
+    parts = {k: getattr(good, k) for k in ("eye", "forward", "right", "up", "pixel_size")}
+    parts.update({k: jnp.asarray(v, jnp.float32) for k, v in change.items()})
+    return jaxvr.Camera(**parts, image_size=(4, 4), projection="orthographic")
+
+
+@pytest.mark.parametrize("change, name", [
+    (dict(eye=[np.nan, 0.0, 0.0]), "eye"), (dict(forward=[0.0, 0.0, 0.0]), "forward"),
+    (dict(forward=[0.0, 0.0, 5.0]), "forward"), (dict(pixel_size=0.0), "pixel_size"),
+    (dict(pixel_size=-1.0), "pixel_size"), (dict(up=[np.inf, 0.0, 0.0]), "up")])
+def test_a_camera_built_by_hand_is_value_checked(change, name):
+    with pytest.raises(ValueError, match=name):
+        cam(**change)
+
+
+def test_a_camera_whose_axes_are_not_orthogonal_is_refused():
+    good = cam()
+    with pytest.raises(ValueError, match="orthonormal"):
+        cam(up=np.asarray(good.forward))
+
+
+def test_a_good_camera_passes_and_traced_ones_are_not_checked():
+    import jax
+
+    c = cam()
+    assert c.image_size == (4, 4)
+    # under a trace the values are unknown: no check, no error
+    jax.jit(lambda e: jaxvr.Camera(e, c.forward, c.right, c.up, c.pixel_size, (4, 4),
+                                   "orthographic").eye)(c.eye)
+
+
+@pytest.mark.parametrize("kind", ["folder", "folder/", "missing/parent/ck.npz"])
+def test_a_checkpoint_path_that_cannot_be_a_file_is_refused_before_the_first_step(tmp_path,
+                                                                                kind):
+    vol = jaxvr.datasets.default_scene(n=8)
+    cams = jaxvr.orbit(1, radius=3.0, image_size=(4, 4), width=2.9)
+    tf = jaxvr.Grid.constant((4, 4), domain=[(0, 1), (0, 8)], tau=1.0)
+    (tmp_path / "folder").mkdir()
+    path = str(tmp_path / kind)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="checkpoint"):
+        jaxvr.fit(vol, cams, np.zeros((1, 4, 4, 4), np.float32), tf, max_steps=2,
+                  checkpoint=path, progress=False, n_slices=4)
+    assert time.perf_counter() - t0 < 5.0  # before anything is compiled
+
+
+def _contend(run_dir, seconds, out):
+    """Take the lock again and again for `seconds`; count the times another process's pid was
+    in the lock file while this one believed it held it."""
+    wrong = held = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            with RunLock(run_dir):
+                held += 1
+                for _ in range(20):
+                    text = (run_dir / ".lock").read_text()
+                    if text != str(os.getpid()):
+                        wrong += 1
+        except RunDirError:
+            pass
+    out.put((held, wrong))
+
+
+def test_two_processes_never_hold_the_run_lock_at_once(tmp_path):
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_contend, args=(tmp_path, 3.0, out)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    results = [out.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    assert all(held > 0 for held, _ in results), results
+    assert sum(wrong for _, wrong in results) == 0, results
+    assert not (tmp_path / ".lock").exists()
+
+
+def test_least_squares_never_reports_a_nan_loss_as_max_steps():
+    # issue 27's reproducer: an extinction near float32's largest (its tables overflow)
+    vol = jaxvr.datasets.default_scene(n=8)
+    cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(6, 6), width=2.9)
+    big = jaxvr.Grid.from_table(np.full((6, 6), 3e38, "f4"), np.full((6, 6, 3), 0.5, "f4"),
+                                domain=[(0, 1), (0, 2)], parameterization="bounded")
+    res = jaxvr.fit(vol, cam, np.zeros((6, 6, 4), "f4"), big, solver="lm", method="segment",
+                    n_slices=8, max_steps=2, progress=False)
+    assert res.status == "nonfinite" or np.isfinite(res.loss), (res.status, res.loss)
+    assert not (res.status == "max_steps" and not np.isfinite(res.loss))
+
+
+def test_integer_values_in_preintegrate_name_the_argument():
+    tf = jaxvr.Grid.constant((4,), domain=[(0, 4)], tau=1.0)
+    with pytest.raises(ValueError, match="s_front must be a float array"):
+        jaxvr.preintegrate(tf, np.array([[1]], np.int32), np.array([[2.0]]), np.array([1.0]))
+
+
+def test_grid_from_a_traced_table_says_what_to_do():
+    import jax
+
+    with pytest.raises(ValueError, match="concrete tables"):
+        jax.jit(lambda t: jaxvr.Grid.from_table(t, jnp.ones((4, 3)), domain=[(0, 1)]).raw_tau)(
+            jnp.ones(4))
+
+
+@pytest.mark.parametrize("content", [b"not a zip at all", b"PK\x03\x04truncated"])
+def test_resuming_from_a_file_that_is_not_a_checkpoint_names_it(tmp_path, content):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(content)
+    vol = jaxvr.datasets.default_scene(n=8)
+    cams = jaxvr.orbit(1, radius=3.0, image_size=(4, 4), width=2.9)
+    tf = jaxvr.Grid.constant((4, 4), domain=[(0, 1), (0, 8)], tau=1.0)
+    with pytest.raises(ValueError, match="not a jaxvr fit checkpoint"):
+        jaxvr.fit(vol, cams, np.zeros((1, 4, 4, 4), np.float32), tf, max_steps=1, resume=bad,
+                  progress=False, n_slices=4)
