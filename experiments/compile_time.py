@@ -168,8 +168,13 @@ def main(argv=None):
     for (what, method, slicing), c in programs.items():
         top = ", ".join(f"`{k}` x{v}" for k, v in c.most_common())
         lines.append(f"- {what} {method} {slicing}: {top}")
+    notes = ""  # a hand-written "## Notes" section of the existing file is kept
+    if os.path.exists(args.out):
+        old = open(args.out).read()
+        if "\n## Notes" in old:
+            notes = old[old.index("\n## Notes"):]
     with open(args.out + ".tmp", "w") as f:
-        f.write("\n".join(lines) + "\n")
+        f.write("\n".join(lines) + "\n" + notes)
     os.replace(args.out + ".tmp", args.out)
     print(f"wrote {args.out}")
     return 0
