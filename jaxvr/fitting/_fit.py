@@ -237,6 +237,71 @@ def _check_checkpoint_path(checkpoint) -> None:
         raise ValueError(f"checkpoint {text!r}: its folder {str(path.parent)!r} does not exist")
 
 
+def _checked_views(cameras, targets, masks, weights, validation):
+    """The views of a fit, checked: batched cameras, targets `(N, H, W, C)`, masks
+    `(N, H, W)`, weights `(N,)`, and the held-out `(cameras, targets)` or None."""
+    cams = as_batched_camera(cameras, "cameras")
+    tgt = load_targets(targets, "targets")
+    check_views(cams, tgt, name="targets", camera_name="cameras")
+    n, h, w = tgt.shape[:3]
+    msk = check_masks(masks, (n, h, w), "masks")
+    wts = check_weights(weights, n, "weights")
+    val = None
+    if validation is not None:
+        if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
+            raise ValueError("validation must be a pair (cameras, targets)")
+        vcams = as_batched_camera(validation[0], "validation[0] (cameras)")
+        vtgt = load_targets(validation[1], "validation[1] (targets)")
+        check_views(vcams, vtgt, name="validation[1] (targets)",
+                    camera_name="validation[0] (cameras)")
+        val = (vcams, vtgt)
+    return cams, tgt, msk, wts, val
+
+
+def _resumed(resume, y, state, history, solver_name, init):
+    """A fit's state from the checkpoint `resume`: `(y, state, best_y, best_loss, best_step,
+    start, note)`; `history` (a dict of lists) is filled in place. A checkpoint of another
+    solver gives its parameters and a fresh solver state (`init(y)`)."""
+    ck = load_checkpoint(resume)
+    y = restore(y, ck["params"], "parameter")
+    best_y = restore(y, ck["best_params"], "parameter")
+    best_loss, best_step, start = ck["best_loss"], ck["best_step"], ck["step"]
+    for k in history:
+        history[k] = list(np.asarray(ck["history"].get(k, np.full(start, np.nan))))
+    if ck["meta"].get("solver") == solver_name:
+        state = restore(state, ck["state"], "solver-state")
+        note = f" (resumed at step {start} from {os.fspath(resume)})"
+    else:
+        state = init(y)
+        note = (f" (resumed at step {start} from {os.fspath(resume)}; its solver "
+                f"{ck['meta'].get('solver')!r} differs, so the solver state was re-initialised)")
+    return y, state, best_y, best_loss, best_step, start, note
+
+
+def _view_metrics(objective, params, renders, targets, val, background):
+    """PSNR/SSIM of the renders `(N, H, W, 4)` against the targets (composited over
+    `background` for the `*_over` losses, else as they are), and of the held-out views:
+    `(metrics, val_renders or None)`."""
+    def compared(im):
+        if background is None:
+            return im
+        return np.asarray(composite(jnp.asarray(im), tuple(background)))
+
+    metrics = {}
+    tm = image_metrics(compared(renders), compared(targets))
+    metrics.update(train_psnr=tm["psnr"], train_ssim=tm["ssim"],
+                   train_psnr_per_view=tm["psnr_per_view"],
+                   train_ssim_per_view=tm["ssim_per_view"])
+    val_renders = None
+    if val is not None:
+        val_renders = np.asarray(objective.render(params, cameras=val[0]), np.float32)
+        vm = image_metrics(compared(val_renders), compared(val[1]))
+        metrics.update(val_psnr=vm["psnr"], val_ssim=vm["ssim"],
+                       val_psnr_per_view=vm["psnr_per_view"],
+                       val_ssim_per_view=vm["ssim_per_view"])
+    return metrics, val_renders
+
+
 def fit(
     volume: Volume,
     cameras: Camera,
@@ -354,21 +419,7 @@ def fit(
     if bg.shape != (3,) or not np.all(np.isfinite(bg)):
         raise ValueError(f"background must be a finite RGB triple, got {background!r}")
 
-    cams = as_batched_camera(cameras, "cameras")
-    tgt = load_targets(targets, "targets")
-    check_views(cams, tgt, name="targets", camera_name="cameras")
-    n, h, w = tgt.shape[:3]
-    msk = check_masks(masks, (n, h, w), "masks")
-    wts = check_weights(weights, n, "weights")
-    val = None
-    if validation is not None:
-        if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
-            raise ValueError("validation must be a pair (cameras, targets)")
-        vcams = as_batched_camera(validation[0], "validation[0] (cameras)")
-        vtgt = load_targets(validation[1], "validation[1] (targets)")
-        check_views(vcams, vtgt, name="validation[1] (targets)",
-                    camera_name="validation[0] (cameras)")
-        val = (vcams, vtgt)
+    cams, tgt, msk, wts, val = _checked_views(cameras, targets, masks, weights, validation)
 
     # solver and parameterisation
     name = solver if isinstance(solver, str) else None
@@ -408,20 +459,9 @@ def fit(
     start, best_y, best_loss, best_step = 0, y, math.inf, 0
     resumed_note = ""
     if resume is not None:
-        ck = load_checkpoint(resume)
-        y = restore(y, ck["params"], "parameter")
-        best_y = restore(y, ck["best_params"], "parameter")
-        best_loss, best_step, start = ck["best_loss"], ck["best_step"], ck["step"]
-        for k in history:
-            history[k] = list(np.asarray(ck["history"].get(k, np.full(start, np.nan))))
-        if ck["meta"].get("solver") == driver.name:
-            state = restore(state, ck["state"], "solver-state")
-            resumed_note = f" (resumed at step {start} from {os.fspath(resume)})"
-        else:
-            state = init_c(driver, objective, y)
-            resumed_note = (f" (resumed at step {start} from {os.fspath(resume)}; its solver "
-                            f"{ck['meta'].get('solver')!r} differs, so the solver state was "
-                            f"re-initialised)")
+        y, state, best_y, best_loss, best_step, start, resumed_note = _resumed(
+            resume, y, state, history, driver.name,
+            lambda y: init_c(driver, objective, y))
 
     status, message = "max_steps", (f"stopped after the step budget (max_steps={max_steps}) "
                                      "before the solver's convergence test was met")
@@ -498,20 +538,8 @@ def fit(
         status = "nonfinite"
         message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: the "
                    f"renders overflow or the TF is not finite") + resumed_note
-    compared = (lambda im: np.asarray(composite(jnp.asarray(im), tuple(bg)))) \
-        if loss.endswith("_over") else (lambda im: im)
-    metrics = {}
-    tm = image_metrics(compared(renders), compared(tgt))
-    metrics.update(train_psnr=tm["psnr"], train_ssim=tm["ssim"],
-                   train_psnr_per_view=tm["psnr_per_view"],
-                   train_ssim_per_view=tm["ssim_per_view"])
-    val_renders = None
-    if val is not None:
-        val_renders = np.asarray(objective.render(best_y, cameras=val[0]), np.float32)
-        vm = image_metrics(compared(val_renders), compared(val[1]))
-        metrics.update(val_psnr=vm["psnr"], val_ssim=vm["ssim"],
-                       val_psnr_per_view=vm["psnr_per_view"],
-                       val_ssim_per_view=vm["ssim_per_view"])
+    metrics, val_renders = _view_metrics(objective, best_y, renders, tgt, val,
+                                         bg if loss.endswith("_over") else None)
     err = tf_error(fitted, ground_truth_tf, volume=volume) if ground_truth_tf is not None \
         else None
     t_metrics = time.perf_counter() - t0
