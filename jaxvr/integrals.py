@@ -24,6 +24,7 @@ exactly; the cost is `4^F` lookups per box, the same as multilinear interpolatio
 """
 
 import itertools
+import math
 
 import equinox as eqx
 import jax
@@ -36,6 +37,9 @@ from .tf._base import AbstractTF, TFTable
 from .tf.surfaceness import Surfaceness
 
 LOOKUPS = ("linear", "nearest")
+# `prefix_tables` caps extinctions at this fraction of the dtype's largest number, divided by
+# the table's corners: room for the sums of every bin and for lengths up to 2^20 world units
+EXTINCTION_CAP = 2.0**-20
 
 
 def prefix_sum(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
@@ -144,7 +148,17 @@ def prefix_tables(tau, tau_c):
     """The `2^F` prefix tables of `(tau, tau*c)` and the extinction scale `max(tau)` (1 where
     all zero). Jitted: called eagerly (a TF handed to `render` outside `jit`), the pairwise
     prefix sums dispatched op by op took 1.7 ms for a 64-bin 1-D table and 8 ms for 64^2 bins,
-    a quarter of a 256^2 shear-warp render (ad hoc)."""
+    a quarter of a 256^2 shear-warp render (ad hoc).
+
+    Extinctions above `EXTINCTION_CAP` of the dtype's largest number (per table corner) are
+    lowered to it, their `tau*c` with them: the summed tables and the optical depths then stay
+    finite, where a tau near the float32 maximum overflowed them to Inf and the renders to NaN.
+    Such a bin is opaque over any length above 1e-20 world units either way; below the cap the
+    tables are unchanged, bit for bit."""
+    cap = jnp.finfo(tau.dtype).max * EXTINCTION_CAP / math.prod(r + 1 for r in tau.shape)
+    over = tau > cap
+    tau_c = tau_c * jnp.where(over, cap / jnp.where(over, tau, 1.0), 1.0)[..., None]
+    tau = jnp.where(over, cap, tau)
     values = jnp.concatenate([tau[..., None], tau_c], axis=-1)
     f = tau.ndim
     prefix = []

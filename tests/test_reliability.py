@@ -129,15 +129,38 @@ def test_two_processes_never_hold_the_run_lock_at_once(tmp_path):
 
 
 def test_least_squares_never_reports_a_nan_loss_as_max_steps():
-    # issue 27's reproducer: an extinction near float32's largest (its tables overflow)
     vol = jaxvr.datasets.default_scene(n=8)
     cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(6, 6), width=2.9)
-    big = jaxvr.Grid.from_table(np.full((6, 6), 3e38, "f4"), np.full((6, 6, 3), 0.5, "f4"),
-                                domain=[(0, 1), (0, 2)], parameterization="bounded")
-    res = jaxvr.fit(vol, cam, np.zeros((6, 6, 4), "f4"), big, solver="lm", method="segment",
-                    n_slices=8, max_steps=2, progress=False)
-    assert res.status == "nonfinite" or np.isfinite(res.loss), (res.status, res.loss)
-    assert not (res.status == "max_steps" and not np.isfinite(res.loss))
+
+    def lm(tau, **kw):
+        tf = jaxvr.Grid.from_table(np.full((6, 6), tau, "f4"), np.full((6, 6, 3), 0.5, "f4"),
+                                   domain=[(0, 1), (0, 2)], parameterization="bounded")
+        return jaxvr.fit(vol, cam, np.zeros((6, 6, 4), "f4"), tf, solver="lm",
+                         method="segment", n_slices=8, max_steps=2, progress=False, **kw)
+
+    # issue 27's reproducer, an extinction near float32's largest: now a finite (opaque) fit
+    res = lm(3e38)
+    assert np.isfinite(res.loss) and res.status in ("max_steps", "converged"), res.status
+    # a loss that is NaN at every step (eps = 0 over empty bins) says so
+    res = lm(0.0, eps=0.0)
+    assert not np.isfinite(res.loss) and res.status == "nonfinite", (res.status, res.loss)
+
+
+def test_an_extinction_near_the_largest_float_renders_opaque_not_nan():
+    # issue 27's reproducers: the summed tables overflowed float32 and the renders were NaN
+    vol = jaxvr.datasets.default_scene(n=12)
+    cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(8, 8), width=2.9)
+    g1 = float(vol.value_range(field=1)[1])
+    vol1 = jaxvr.Volume(np.asarray(vol.fields[0]), spacing=vol.spacing)
+    cases = [(vol, (64, 64), 1e36, [(0, 1), (0, g1)], "segment"),
+             (vol, (8, 8), 1e37, [(0, 1), (0, g1)], "frustum"),
+             (vol1, (8,), 1e38, [(0, 1)], "post")]
+    for v, shape, tau, dom, method in cases:
+        tf = jaxvr.Grid.from_table(np.full(shape, tau, "f4"), np.full(shape + (3,), 0.5, "f4"),
+                                   domain=dom, parameterization="bounded")
+        img = np.asarray(jaxvr.render(v, tf, cam, method=method, n_slices=12))
+        assert np.all(np.isfinite(img)), (shape, tau, method)
+        assert img[..., 3].max() == pytest.approx(1.0) and img[..., :3].max() <= 0.5 + 1e-6
 
 
 def test_integer_values_in_preintegrate_name_the_argument():

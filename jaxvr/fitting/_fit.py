@@ -536,8 +536,8 @@ def fit(
     if not math.isfinite(final_loss) and status in ("max_steps", "converged"):
         # a solver may end its budget (or its test) without ever seeing a finite loss
         status = "nonfinite"
-        message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: the "
-                   f"renders overflow or the TF is not finite") + resumed_note
+        message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: a "
+                   f"render is not finite (eps=0 over empty bins, say)") + resumed_note
     metrics, val_renders = _view_metrics(objective, best_y, renders, tgt, val,
                                          bg if loss.endswith("_over") else None)
     err = tf_error(fitted, ground_truth_tf, volume=volume) if ground_truth_tf is not None \
