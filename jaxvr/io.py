@@ -251,7 +251,12 @@ def read_tiff_stack(
             raise ValueError(f"path_or_paths: no .tif/.tiff files in directory {d}")
         path_or_paths = files
     if isinstance(path_or_paths, (str, os.PathLike)):
-        arr = np.asarray(tifffile.imread(os.fspath(path_or_paths)))
+        with tifffile.TiffFile(os.fspath(path_or_paths)) as tif:
+            channels = tif.pages[0].samplesperpixel
+            arr = np.asarray(tif.asarray())
+        if channels > 1:  # an RGB page reads as (ny, nx, 3): not 3 slices of a volume
+            raise ValueError(f"path_or_paths: {os.fspath(path_or_paths)} has {channels}-channel "
+                             f"(colour) pages; a TIFF volume needs greyscale slices")
     else:
         slices = [np.asarray(tifffile.imread(os.fspath(p))) for p in path_or_paths]
         if not slices:

@@ -187,3 +187,19 @@ def test_resuming_from_a_file_that_is_not_a_checkpoint_names_it(tmp_path, conten
     with pytest.raises(ValueError, match="not a jaxvr fit checkpoint"):
         jaxvr.fit(vol, cams, np.zeros((1, 4, 4, 4), np.float32), tf, max_steps=1, resume=bad,
                   progress=False, n_slices=4)
+
+
+def test_a_negative_standard_deviation_is_refused():
+    with pytest.raises(ValueError, match="standard deviations"):
+        jaxvr.GaussianMixture([[0.5]], [[-0.1]], [1.0], [[1, 0, 0]], domain=[(0, 1)],
+                              resolution=(8,))
+
+
+def test_one_rgb_tiff_page_is_not_a_volume(tmp_path):
+    import tifffile
+
+    tifffile.imwrite(tmp_path / "rgb.tif", np.zeros((8, 8, 3), np.uint8), photometric="rgb")
+    with pytest.raises(ValueError, match="colour"):
+        jaxvr.io.read_tiff_stack(tmp_path / "rgb.tif")
+    tifffile.imwrite(tmp_path / "grey.tif", np.zeros((3, 8, 8), np.uint8), photometric="minisblack")
+    assert jaxvr.io.read_tiff_stack(tmp_path / "grey.tif").shape == (3, 8, 8)

@@ -66,6 +66,9 @@ class GaussianMixture(AbstractTF):
         cov = np.asarray(covariances, dtype=np.float64)
         check_concrete_finite(cov, "covariances")
         if cov.shape == (k, f):
+            if np.any(cov <= 0):
+                raise ValueError(f"covariances given as standard deviations (K, F) must be > 0, "
+                                 f"got {cov.tolist()}")
             cov = np.einsum("ki,ij->kij", cov**2, np.eye(f))
         if cov.shape != (k, f, f):
             raise ValueError(
