@@ -20,19 +20,17 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import jaxvr
 
+try:
+    from experiments.compile_time import scene
+except ImportError:  # run as a script from experiments/
+    from compile_time import scene
+
 
 def cases():
-    vol = jaxvr.datasets.default_scene(n=64)
-    g1 = float(vol.value_range(field=1)[1])
-    rng = np.random.default_rng(0)
-    tf = jaxvr.Grid.from_table(rng.uniform(0.0, 3.0, (32, 32)).astype(np.float32),
-                               rng.uniform(0.1, 0.9, (32, 32, 3)).astype(np.float32),
-                               domain=[(0.0, 1.0), (0.0, g1)])
-    cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(256, 256), width=2.9)
+    vol, tf, cam = scene(256)  # issue 25's scene, as compile_time.py measures it
     out = {}
     for m in ("post", "segment", "frustum"):
         out[f"{m} view"] = lambda m=m: jaxvr.render(vol, tf, cam, method=m, n_slices=128)
