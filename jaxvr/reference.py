@@ -1,15 +1,24 @@
 """The float64 ground-truth renderer (DESIGN §4).
 
 Each pixel is the average of `S x S` sub-pixel rays (area-averaged ground truth; `S = 1` gives
-the point-sampled one). Each ray is clipped exactly to the box of voxel centres, cut into steps
-no longer than `step`, and on each step the TF is integrated *exactly* (paper Eq. 1-2 in closed
-form for the piecewise-constant TF) between the trilinear samples at its ends,
-composited front to back. The only approximations are the linear interpolation of the data along
-each fine step (error O(step^2)) and the finite number of sub-pixel rays. Measured on a 17^3
-Marschner-Lobb test (tests/test_render.py): halving the step from h/32 to h/64 changes the image
-by 4e-5 (max abs); doubling S changes it by RMS 1.5e-2 (S 2 -> 4), 2.9e-3 (4 -> 8), 7e-4
-(8 -> 16): sub-pixel convergence is second order in RMS but only first order at silhouettes
-(max abs 4.5e-3 at S 8 -> 16), so an area-averaged reference is accurate to ~1e-3, not 1e-4.
+the point-sampled one). Each ray is clipped exactly to the box of voxel centres.
+
+By default (`step=None`) a ray is integrated *exactly* by analytic ray splitting
+(`_ray_splitting.py`, Weiss & Westermann, EuroVis 2021): walked cell by cell, cut where the
+trilinear field (a cubic along the ray inside a cell) crosses a TF bin edge, each piece
+composited in closed form. Nothing is approximated along the ray: the only approximation is the
+finite number of sub-pixel rays (docs/reference.md).
+
+With a `step` (or with `surfaceness`, whose gradient-magnitude factor is not piecewise constant
+along a ray) the older fixed-step path runs: the ray is cut into steps no longer than `step`, and
+on each step the TF is integrated exactly (paper Eq. 1-2 in closed form for the piecewise-constant
+TF) between the trilinear samples at its ends, i.e. the field is taken as *linear* within a step
+(error O(step^2), and a feature thinner than a step near a voxel plane can be missed).
+
+Sub-pixel convergence, measured on a 17^3 Marschner-Lobb test (tests/test_render.py): doubling S
+changes the image by RMS 1.5e-2 (S 2 -> 4), 2.9e-3 (4 -> 8), 7e-4 (8 -> 16): second order in RMS
+but only first order at silhouettes (max abs 4.5e-3 at S 8 -> 16), so an area-averaged reference
+is accurate to ~1e-3, not 1e-4; the point-sampled one (S = 1) is exact.
 """
 
 import math
@@ -20,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks
+from ._ray_splitting import integrate_rays
 from .camera import Camera
 from .integrals import IntegralTable, check_fields
 from .tf._base import AbstractTF, TFTable
@@ -176,6 +186,20 @@ def _reference_impl(volume: Volume, bins: _Bins, camera: Camera, n_steps: int, s
     return acc.reshape(hh, s, ww, s, 4).mean(axis=(1, 3))
 
 
+def _split_impl(volume: Volume, bins: _Bins, camera: Camera, s: int) -> np.ndarray:
+    """The exact path: every sub-pixel ray by analytic ray splitting, averaged per pixel."""
+    origin, direction = _subpixel_rays(camera, s, jnp.float64)  # (H S, W S, 3)
+    lo, hi = volume.bounds
+    t_in, t_out = _clip_to_box(origin, direction, lo, hi)
+    if camera.projection == "perspective":
+        t_in = jnp.maximum(t_in, 0.0)
+    rgba = integrate_rays(volume.fields, volume.spacing, volume.origin, bins.tau, bins.tau_c,
+                          bins.domain, origin.reshape(-1, 3), direction.reshape(-1, 3),
+                          t_in.reshape(-1), t_out.reshape(-1))
+    hh, ww = camera.image_size
+    return np.asarray(rgba).reshape(hh, s, ww, s, 4).mean(axis=(1, 3))
+
+
 def _max_cuts(volume: Volume, bins: _Bins, step: float) -> int:
     """A bound on the bin boundaries one step can cross on any TF axis.
 
@@ -202,25 +226,34 @@ def render_reference(
     surfaceness: Surfaceness | None = None,
 ) -> np.ndarray:
     """Float64 ground-truth render, a numpy array `(H, W, 4)` (premultiplied linear RGBA), of
-    `volume` through `tf` seen by one `camera`.
+    `volume` through `tf` (a TF module, `TFTable` or `IntegralTable`) seen by one `camera`.
 
-    `subpixels` S: S x S rays per pixel, averaged. `step`: the longest step along a ray in world
-    units (default 1/16 of the smallest voxel spacing, where halving it changed the
-    Marschner-Lobb test image by < 1e-4). `surfaceness` applies paper Eq. 10
-    with the gradient magnitude of each field (central differences, world units) at the middle of
-    each step. Runs with float64 enabled for its duration, whatever the global setting; `tf` and
-    `volume` are converted to float64.
+    `subpixels` S: S x S rays per pixel, averaged. `step=None` (the default): every ray exactly,
+    by analytic ray splitting (no step, float64 rounding only). A `step` (world units, > 0)
+    selects the fixed-step path instead, the field linear within each step; it stays for
+    `surfaceness` (paper Eq. 10 with the gradient magnitude of each field, central differences,
+    world units, at the middle of each step: that factor is not piecewise constant along a ray,
+    so there is no exact split), where `step=None` means 1/16 of the smallest voxel spacing, and
+    for comparing against the older reference (docs/reference.md). Runs with float64 enabled for
+    its duration, whatever the global setting; `tf` and `volume` are converted to float64.
     """
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
     if not isinstance(camera, Camera) or camera.eye.ndim != 1:
         raise ValueError("camera must be a single (unbatched) jaxvr.Camera")
     s = _checks.count(subpixels, "subpixels")
+    exact = step is None and surfaceness is None
     if step is None:
         step = float(min(volume.spacing)) / 16
     step = _checks.real(step, "step", lo=0, lo_open=True)
     bins0 = _bins_of(tf)
     check_fields(volume, bins0, surfaceness)
+    if exact:
+        with jax.enable_x64(True):
+            to64 = lambda x: x.astype(jnp.float64) if eqx.is_inexact_array(x) else x  # noqa: E731
+            return _split_impl(jax.tree_util.tree_map(to64, volume),
+                               jax.tree_util.tree_map(to64, bins0),
+                               jax.tree_util.tree_map(to64, camera), s)
     lo, hi = (np.asarray(b, np.float64) for b in volume.bounds)
     n_steps = max(1, int(math.ceil(float(np.linalg.norm(hi - lo)) / step)))
     max_cuts = _max_cuts(volume, bins0, step)

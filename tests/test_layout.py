@@ -192,7 +192,7 @@ OVER_LIMIT: dict[str, int] = {}
 LAYERS = {
     1: ("jaxvr._checks", "jaxvr._numerics", "jaxvr._files", "jaxvr.compile_cache"),
     2: ("jaxvr.tf", "jaxvr.volume", "jaxvr.camera"),
-    3: ("jaxvr.integrals", "jaxvr.preintegrate"),
+    3: ("jaxvr.integrals", "jaxvr.preintegrate", "jaxvr._ray_splitting"),
     4: ("jaxvr._slicing", "jaxvr._skipping", "jaxvr._classify", "jaxvr._march", "jaxvr._tiling",
         "jaxvr.shearwarp"),
     5: ("jaxvr._render", "jaxvr.reference", "jaxvr.sharding", "jaxvr.internals"),
