@@ -289,7 +289,7 @@ def test_a_ray_through_voxel_corners_diagonally():
 
 def test_windows_and_chunks_do_not_change_the_result():
     """Many crossings per cell (a 40-bin TF, a steep field, values outside the domain), solved
-    8 or 2 at a time, all rays at once or in chunks of 7: the same image."""
+    4 (the default) or 2 at a time, 2048 (the default) or 7 rays in flight: the same image."""
     rng = np.random.default_rng(7)
     vol = smooth_volume(rng, (4, 5, 4), 2, spacing=(0.5, 0.5, 0.5), origin=(0, 0, 0))
     fields = 3.0 * np.asarray(vol.fields) - 1.0
@@ -304,10 +304,10 @@ def test_windows_and_chunks_do_not_change_the_result():
     t_out = np.min(np.maximum(t0, t1), axis=-1)
     domain = [(0.0, 1.0), (0.2, 0.8)]
     edges = rs.edges_per_cell(fields, domain, (40, 6))
-    assert edges[0] > 8  # more crossings in a cell than one window takes
+    assert edges[0] > 2 * rs.WINDOW  # more crossings in a cell than one window takes
     out = [np.asarray(rs.integrate_rays(fields, vol.spacing, vol.origin, tau, tau_c, domain,
                                         o, d, t_in, t_out, window=w, chunk=c))
-           for w, c in ((8, 4096), (2, 7))]
+           for w, c in ((rs.WINDOW, rs.CHUNK), (2, 7))]
     assert np.all(np.isfinite(out[0])) and (out[0][:, 3] > 0).sum() > 20
     for other in out[1:]:
         assert np.max(np.abs(other - out[0])) < 1e-13
@@ -338,8 +338,19 @@ def test_derivative_roots_and_crossings():
 # Oblique and perspective views: the fixed-step reference converges to the exact one
 
 
-@pytest.mark.parametrize("projection", ["orthographic", "perspective"])
-def test_fixed_step_reference_converges_to_the_exact_one(projection):
+CONVERGENCE = [pytest.param(p, m, marks=marks) for p in ("orthographic", "perspective")
+               for m, marks in (((4, 8), ()), ((4, 8, 16, 32), pytest.mark.slow))]
+
+
+@pytest.mark.parametrize(("projection", "steps"), CONVERGENCE)
+def test_fixed_step_reference_converges_to_the_exact_one(projection, steps):
+    """The older reference (the field linear within each step) against the exact one, oblique
+    views of Marschner-Lobb, a random 16-bin TF: its RMSE falls roughly 4x per halving of the
+    step (second order; measured orthographic 4.3, 3.1, 3.1, 2.7 from h/2 to h/32, perspective
+    2.5, 3.9, 3.5, 3.0: slower where near-tangent crossings, first order in the step, take
+    over), its max abs falls too, and at its finest step its difference is within its own
+    change over the last halving. (The exact image agrees with `numpy_exact_ray` to 2e-14 in
+    the pixels where the old one is worst.)"""
     vol = jaxvr.datasets.marschner_lobb(13, dtype=F64)
     rng = np.random.default_rng(8)
     tf = grid_tf(rng.uniform(0, 6, 16), rng.uniform(0, 1, (16, 3)), [(0, 1)])
@@ -348,14 +359,15 @@ def test_fixed_step_reference_converges_to_the_exact_one(projection):
                   dtype=F64, **kw)
     exact = jaxvr.render_reference(vol, tf, cam, subpixels=1)
     h = 2.0 / 12  # voxel spacing
-    old = [jaxvr.render_reference(vol, tf, cam, subpixels=1, step=h / m) for m in (4, 8, 16)]
+    old = [jaxvr.render_reference(vol, tf, cam, subpixels=1, step=h / m) for m in steps]
     err = [rmse(o, exact) for o in old]
     worst = [float(np.max(np.abs(o - exact))) for o in old]
-    print(f"{projection}: RMSE {err}, max {worst}")
-    assert err[0] / err[1] > 2.8 and err[1] / err[2] > 2.8  # ~4: second order
-    assert worst[0] > worst[1] > worst[2]
-    # within the fixed step's own error, estimated from its change over one halving
-    assert worst[2] <= 2 * float(np.max(np.abs(old[1] - old[2])))
+    print(f"{projection}: steps h/{steps}: RMSE {err}, max {worst}")
+    for coarse, fine in zip(err[:-1], err[1:], strict=True):
+        assert coarse / fine > 2.4  # ~4: second order
+    for coarse, fine in zip(worst[:-1], worst[1:], strict=True):
+        assert fine < coarse
+    assert worst[-1] <= 2 * float(np.max(np.abs(old[-2] - old[-1])))
 
 
 def numpy_trilinear(fields, spacing, origin, p):
