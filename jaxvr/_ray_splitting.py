@@ -444,11 +444,11 @@ def _march(fields, scale, offset, table, dims, bins, rays, n_rays, cap_ray, cap,
 _march_jit = jax.jit(_march, static_argnames=("k", "slots"))
 
 
-def _padded(x, axis=0):
-    """`x` padded with zeros along `axis` to a power of two (at least 128)."""
+def _padded(x, axis=0, least=256):
+    """`x` padded with zeros along `axis` to a power of two, at least `least`."""
     n = x.shape[axis]
     pad = [(0, 0)] * x.ndim
-    pad[axis] = (0, max(128, 1 << max(n - 1, 0).bit_length()) - n)
+    pad[axis] = (0, max(least, 1 << max(n - 1, 0).bit_length()) - n)
     return np.pad(x, pad)
 
 
@@ -497,7 +497,7 @@ def integrate_rays(fields, spacing, origin, tau, tau_c, domain, ray_origin, ray_
     cap = -(-n * cap_ray // slots) + cap_ray + 1
     scale = np.array([r / (hi - lo) for (lo, hi), r in zip(domain, bins, strict=True)])
     offset = -scale * np.array([lo for lo, _ in domain])
-    flat = _padded(np.asarray(fields).reshape(len(bins), -1), axis=1)
+    flat = _padded(np.asarray(fields).reshape(len(bins), -1), axis=1, least=4096)
     table = _padded(np.concatenate([np.asarray(tau).reshape(-1, 1),
                                     np.asarray(tau_c, np.float64).reshape(-1, 3)], axis=1))
     with jax.enable_x64(True):

@@ -230,12 +230,13 @@ def render_reference(
 
     `subpixels` S: S x S rays per pixel, averaged. `step=None` (the default): every ray exactly,
     by analytic ray splitting (no step, float64 rounding only). A `step` (world units, > 0)
-    selects the fixed-step path instead, the field linear within each step; it stays for
+    selects the fixed-step path instead, the field linear within each step. That path stays for
     `surfaceness` (paper Eq. 10 with the gradient magnitude of each field, central differences,
     world units, at the middle of each step: that factor is not piecewise constant along a ray,
     so there is no exact split), where `step=None` means 1/16 of the smallest voxel spacing, and
-    for comparing against the older reference (docs/reference.md). Runs with float64 enabled for
-    its duration, whatever the global setting; `tf` and `volume` are converted to float64.
+    for the callers that pass a step (the runner's `paper` kind, experiments/same_images.py, the
+    convergence table of docs/reference.md). Runs with float64 enabled for its duration,
+    whatever the global setting; `tf` and `volume` are converted to float64.
     """
     if not isinstance(volume, Volume):
         raise ValueError(f"volume must be a jaxvr.Volume, got {type(volume).__name__}")
