@@ -69,3 +69,26 @@ def float_dtype(dtype, name: str = "dtype") -> np.dtype:
     if not jax.numpy.issubdtype(dt, jax.numpy.floating):
         raise ValueError(f"{name} must be a floating dtype (float32 or float64), got {dt}")
     return dt
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this machine can give a process now (Linux `MemAvailable`), or None where
+    that is unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def fits_in_memory(n_bytes: float, what: str, name: str) -> None:
+    """`ValueError` naming `name` when `what` (a request, in words) needs more than half the
+    memory available now (`available_memory`): said before the arrays are allocated, instead of
+    XLA's RESOURCE_EXHAUSTED or the kernel's out-of-memory kill."""
+    avail = available_memory()
+    if avail is not None and n_bytes > avail / 2:
+        raise ValueError(f"{name}: {what} needs about {n_bytes / 2**30:.3g} GiB, and this machine "
+                         f"has {avail / 2**30:.3g} GiB available")

@@ -16,6 +16,7 @@ import importlib
 import inspect
 import json
 import os
+import time
 import traceback
 import uuid
 from collections.abc import Callable
@@ -54,11 +55,40 @@ def atomic_write(path: PathLike, write: Callable[[str], None]) -> Path:
     try:
         write(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, Exception) and tmp in str(err):  # name the user's path, not ours
+            why = str(err).replace(tmp, "its temporary file")
+            raise OSError(f"cannot write {path}: {type(err).__name__}: {why}") from err
         raise
+    _sweep_orphans(directory, base, path.suffix, keep=tmp)
     return path
+
+
+# a temporary file older than this is an orphan of a writer that was killed (SIGKILL, power
+# loss) before it could remove it; younger ones may be another live writer's
+ORPHAN_SECONDS = 60.0
+
+
+def _sweep_orphans(directory: str, base: str, suffix: str, keep: str) -> None:
+    """Remove the temporary files of earlier writes of `base` in `directory` that are older than
+    `ORPHAN_SECONDS` (best effort: a file that cannot be removed stays)."""
+    prefix, end = f".{base}.", f".tmp{suffix}"
+    now = time.time()
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return
+    for name in names:
+        full = os.path.join(directory, name)
+        if not (name.startswith(prefix) and name.endswith(end)) or full == keep:
+            continue
+        try:
+            if now - os.stat(full).st_mtime > ORPHAN_SECONDS:
+                os.unlink(full)
+        except OSError:
+            pass
 
 
 def write_json(path: PathLike, doc) -> Path:

@@ -42,6 +42,10 @@ def slice_depths(
         n = _checks.count(n_slices, "n_slices", minimum=2)
         step = 2 * radius / (n - 1)
     dt = camera.eye.dtype
+    # the depths, their four chunked copies (`chunked_slabs`) and the tiles' chunk flags: at
+    # least 8 numbers per slice before the first sample
+    _checks.fits_in_memory(8.0 * n * np.dtype(dt).itemsize, f"{n} slices",
+                           "slice_distance" if slice_distance is not None else "n_slices")
     zc = jnp.dot(jnp.asarray(centre, dt) - camera.eye, camera.forward)
     k = jnp.arange(n, dtype=dt)
     depths = zc - 0.5 * step * (n - 1) + step * k

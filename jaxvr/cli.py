@@ -209,8 +209,8 @@ def _run(args) -> int:
     except runner.RunDirError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except ValueError as err:
-        return _failed(err)
+    except (ValueError, OSError) as err:  # bad input found while running; a missing data
+        return _failed(err)  # package, a folder it may not write: one line, not a traceback
     if was_complete:
         print(f"{run_dir} was complete already: nothing computed")
         print(f"report: {os.path.abspath(run_dir / 'index.html')}")
@@ -292,7 +292,7 @@ def _fit(args) -> int:
     except runner.RunDirError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, OSError) as err:
         return _failed(err)
     return _report(run_dir)
 

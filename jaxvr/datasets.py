@@ -56,6 +56,8 @@ def _grid_axis(n: int) -> np.ndarray:
 def _check_n(n, name: str = "n") -> int:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ValueError(f"{name} must be an integer >= 2 (grid points per axis); got {n!r}")
+    # the coordinate grids and fields in float64 while they are built: about 8 numbers per voxel
+    _checks.fits_in_memory(8.0 * 8 * float(n) ** 3, f"a {n}^3 grid", name)
     return int(n)
 
 

@@ -10,8 +10,8 @@ All coordinates below are *bin coordinates* `u_f = (s_f - lo_f) / (hi_f - lo_f) 
 has unit width and a table value integrated over one whole bin is the bin's value.
 
 Precision. The paper's "iteratively summing left and lower neighbours" in float32 accumulates
-rounding error linearly in the table size. Here every prefix sum is a pairwise (tree) sum
-(`lax.associative_scan`), whose error grows with `log2(R)`; `experiments/sat_precision.py`
+rounding error linearly in the table size. Here every prefix sum is a tree sum of depth
+`ceil(log2 R)` (`prefix_sum`), whose error grows with `log2(R)`; `experiments/sat_precision.py`
 measures both against float64 (numbers in docs/numerics.md).
 
 Degenerate boxes. `box_mean` never divides a difference of large corner values by a small box
@@ -43,16 +43,26 @@ EXTINCTION_CAP = 2.0**-20
 
 
 def prefix_sum(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
-    """Inclusive pairwise prefix sum of `x` along `axis` with a zero prepended.
+    """Inclusive tree-summed prefix sum of `x` along `axis` with a zero prepended.
 
     Shape: `x.shape` with `axis` one longer, e.g. `(R, C)` -> `(R + 1, C)` for `axis=0`.
-    Pairwise (tree) summation keeps the rounding error
-    `O(log2 n)` ulps of the total instead of the `O(n)` of a running sum.
+    Recursive doubling (Hillis-Steele): step `k` adds the partial sums `2^k` entries before, so
+    each prefix is a balanced tree of depth `ceil(log2 R)`, and the rounding error is `O(log2 R)`
+    ulps of the total instead of the `O(R)` of a running sum. `ceil(log2 R)` shifted adds, which
+    XLA fuses: half the compile time of `lax.associative_scan`'s up and down sweeps, whose
+    slices and concatenations were a whole second of a first render (docs/compile-time.md).
     """
-    s = jax.lax.associative_scan(jnp.add, x, axis=axis)
+    n = x.shape[axis]
+    shift = 1
+    while shift < n:
+        before = jax.lax.slice_in_dim(x, 0, n - shift, axis=axis)
+        pad = [(0, 0)] * x.ndim
+        pad[axis] = (shift, 0)
+        x = x + jnp.pad(before, pad)
+        shift *= 2
     pad = [(0, 0)] * x.ndim
     pad[axis] = (1, 0)
-    return jnp.pad(s, pad)
+    return jnp.pad(x, pad)
 
 
 def summed_area_table(values: Float[Array, "*bins C"]) -> Float[Array, "*corners C"]:

@@ -1,5 +1,7 @@
 """Faults a demanding user meets (issue 27): Ctrl-C during a run's fit, cameras built by hand,
-a checkpoint path that is a folder, two processes contending for a run directory's lock."""
+a checkpoint path that is a folder, two processes contending for a run directory's lock,
+requests beyond the machine's memory, unwritable folders, orphaned temporary files, and the
+CLI's one-line errors."""
 
 import multiprocessing as mp
 import os
@@ -203,3 +205,103 @@ def test_one_rgb_tiff_page_is_not_a_volume(tmp_path):
         jaxvr.io.read_tiff_stack(tmp_path / "rgb.tif")
     tifffile.imwrite(tmp_path / "grey.tif", np.zeros((3, 8, 8), np.uint8), photometric="minisblack")
     assert jaxvr.io.read_tiff_stack(tmp_path / "grey.tif").shape == (3, 8, 8)
+
+
+# ---- requests too large for the machine, said before anything is allocated (item 7)
+
+@pytest.mark.parametrize("kw, name", [({"slice_distance": 1e-9}, "slice_distance"),
+                                      ({"n_slices": 2**40}, "n_slices")])
+def test_a_slice_count_beyond_memory_is_refused_naming_it(kw, name):
+    """Was XLA's RESOURCE_EXHAUSTED, or the kernel's out-of-memory kill (23 GB resident for
+    `slice_distance=1e-9` on this machine before the fix)."""
+    vol = jaxvr.datasets.default_scene(n=8)
+    tf = jaxvr.Grid.constant((4, 4), domain=[(0.0, 1.0), (0.0, 1.0)], tau=1.0)
+    cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(4, 4), width=2.9)
+    with pytest.raises(ValueError, match=rf"{name}: \d+ slices needs about .* GiB, and this "
+                                         r"machine has .* GiB available"):
+        jaxvr.render(vol, tf, cam, **kw)
+
+
+def test_a_grid_beyond_memory_is_refused_naming_it():
+    with pytest.raises(ValueError, match=r"n: a 100000\^3 grid needs about"):
+        jaxvr.datasets.default_scene(n=100000)
+
+
+def test_the_memory_check_compares_with_what_is_available(monkeypatch):
+    from jaxvr import _checks
+
+    monkeypatch.setattr(_checks, "available_memory", lambda: 2 * 2**30)
+    _checks.fits_in_memory(0.9 * 2**30, "a small request", "x")  # under half: passes
+    with pytest.raises(ValueError, match=r"x: a big request needs about 1.1 GiB, and this "
+                                         r"machine has 2 GiB available"):
+        _checks.fits_in_memory(1.1 * 2**30, "a big request", "x")
+    monkeypatch.setattr(_checks, "available_memory", lambda: None)  # unknown: no check
+    _checks.fits_in_memory(1e30, "anything", "x")
+
+
+# ---- files: the user's path in every message, no orphans (items 7 and 8)
+
+@pytest.mark.skipif(not os.path.isdir("/proc"),
+                    reason="needs /proc, a folder that takes no new file even for root")
+def test_writing_into_a_folder_that_takes_no_file_names_the_path_not_the_temporary_file():
+    from jaxvr import io
+
+    for write, name in ((io.write_exr, "/proc/jaxvr-test.exr"),
+                        (io.write_png, "/proc/jaxvr-test.png")):
+        with pytest.raises(OSError) as err:
+            write(name, np.ones((4, 4, 4), np.float32))
+        assert name in str(err.value) and ".tmp" not in str(err.value)
+
+
+def test_a_killed_writers_temporary_file_is_swept_by_the_next_write(tmp_path):
+    """A SIGKILL during a checkpoint write leaves `.ck.npz.<id>.tmp.npz` (`atomic_write`'s
+    temporary name); the next write of the same file removes it once it is older than
+    `ORPHAN_SECONDS`, and leaves a young one (another live writer's) alone."""
+    from jaxvr import _files
+
+    old = tmp_path / ".ck.npz.0123abcd.tmp.npz"
+    young = tmp_path / ".ck.npz.4567efab.tmp.npz"
+    other = tmp_path / ".other.npz.0123abcd.tmp.npz"
+    for p in (old, young, other):
+        p.write_bytes(b"half a checkpoint")
+    stale = time.time() - 2 * _files.ORPHAN_SECONDS
+    os.utime(old, (stale, stale))
+    os.utime(other, (stale, stale))
+
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(b"whole")
+
+    _files.atomic_write(tmp_path / "ck.npz", write)
+    assert (tmp_path / "ck.npz").read_bytes() == b"whole"
+    assert not old.exists() and young.exists() and other.exists()
+
+
+# ---- the CLI: one line, not a traceback (item 7)
+
+def test_a_missing_data_package_is_one_line_from_the_cli(tmp_path, monkeypatch, capsys):
+    from jaxvr import cli
+
+    monkeypatch.setattr(jaxvr.datasets, "CT_HEAD_PATH", str(tmp_path / "absent.inv3"))
+    rc = cli.main(["--compile-cache", "off", "run", "configs/quickstart.yaml", "--out",
+                   str(tmp_path), "--no-progress", "--set", "scene.name=ct_head"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.startswith("error: ct_head: ") and "invesalius-examples" in err
+    assert "Traceback" not in err and err.count("\n") == 1
+
+
+def test_a_run_directory_that_cannot_be_written_is_one_line_from_the_cli(tmp_path, monkeypatch,
+                                                                         capsys):
+    """As root a read-only folder is writable, so the `PermissionError` that `--resume` met in a
+    read-only run directory is raised where the run starts."""
+    from jaxvr import cli
+
+    def refused(run_dir, **kw):
+        raise PermissionError(13, "Permission denied", os.path.join(run_dir, "status.json"))
+
+    monkeypatch.setattr(runner, "resume", refused)
+    rc = cli.main(["--compile-cache", "off", "run", "--resume", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.startswith("error: ") and "Permission denied" in err
+    assert str(tmp_path) in err and "Traceback" not in err
