@@ -4,8 +4,10 @@ time of both on the CT head (issue 28). Writes its tables into docs/reference.md
 `<!-- reference_split:NAME -->` and `<!-- /reference_split:NAME -->` markers there.
 
     python experiments/reference_split.py [--old-size 256] [--sizes 512] [--full 512]
-    python experiments/reference_split.py --skip-convergence --old-size 512 --sizes --full \
-        --table timing512
+        [--skip-convergence] [--table timing]
+
+(`--table NAME` writes the timing table between `NAME` markers, which docs/reference.md must
+have: e.g. an old-against-new run at 512², `--skip-convergence --old-size 512 --sizes --full`.)
 
 1. Convergence (`convergence`): Marschner-Lobb 33^3 (voxel spacing h = 1/16), a random 1-D
    table of 32 bins; 64^2 oblique views, orthographic and perspective, one ray per pixel. The old
