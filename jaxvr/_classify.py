@@ -50,7 +50,8 @@ class Integration(eqx.Module):
     - `formula`: `"kraus"` (the robust ε-ratio, Eq. 7-8), `"engel"` (Eq. 5-6) or `"exact"`
       (Eq. 1-2 along the segment; `method="segment"` only); `FORMULAS`;
     - `eps`: the ε of the ε-ratio, relative to the TF's largest extinction (>= 0; an array
-      stays a traced argument);
+      stays a traced argument; 0 is the literal Eq. 8, NaN in value and gradient in a box where
+      the TF is empty -- what the default 1e-10 is for);
     - `lookup`: `"linear"` (exact integral tables) or `"nearest"` (the paper's GPU lookups);
       `min_texel`: the one-texel minimum box of nearest lookups (paper §4.1);
     - `surfaceness` (a `Surfaceness`, Eq. 10) and `shading` (a `Phong`), or None: they need the

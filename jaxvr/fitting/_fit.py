@@ -28,7 +28,7 @@ import optimistix as optx
 
 from .. import _checks
 from .._render import METHODS, Integration, Schedule, render_values
-from ..camera import Camera
+from ..camera import Camera, camera_at, stack_cameras
 from ..integrals import check_fields
 from ..sharding import device_mesh
 from ..tf._base import AbstractTF, TFTable
@@ -278,10 +278,26 @@ def _resumed(resume, y, state, history, solver_name, init):
     return y, state, best_y, best_loss, best_step, start, note
 
 
-def _view_metrics(objective, params, renders, targets, val, background):
+def _final_renders(objective, params, val):
+    """The renders `(N, H, W, 4)` of the training views at `params`, and of the held-out views
+    (or None): in one batch where they can share it (one program to compile, not two)."""
+    if val is None:
+        return np.asarray(objective.render(params), np.float32), None
+    cams, vcams = objective.cameras, val[0]
+    if objective.devices is not None or vcams.image_size != cams.image_size or \
+            vcams.projection != cams.projection or vcams.eye.dtype != cams.eye.dtype:
+        return (np.asarray(objective.render(params), np.float32),
+                np.asarray(objective.render(params, cameras=vcams), np.float32))
+    both = stack_cameras([camera_at(c, i) for c in (cams, vcams) for i in range(c.eye.shape[0])])
+    imgs = np.asarray(objective.render(params, cameras=both), np.float32)
+    n = cams.eye.shape[0]
+    return imgs[:n], imgs[n:]
+
+
+def _view_metrics(renders, targets, val, val_renders, background):
     """PSNR/SSIM of the renders `(N, H, W, 4)` against the targets (composited over
-    `background` for the `*_over` losses, else as they are), and of the held-out views:
-    `(metrics, val_renders or None)`."""
+    `background` for the `*_over` losses, else as they are), and of the held-out views' renders
+    against theirs (`val = (cameras, targets)` or None)."""
     def compared(im):
         if background is None:
             return im
@@ -292,14 +308,12 @@ def _view_metrics(objective, params, renders, targets, val, background):
     metrics.update(train_psnr=tm["psnr"], train_ssim=tm["ssim"],
                    train_psnr_per_view=tm["psnr_per_view"],
                    train_ssim_per_view=tm["ssim_per_view"])
-    val_renders = None
     if val is not None:
-        val_renders = np.asarray(objective.render(params, cameras=val[0]), np.float32)
         vm = image_metrics(compared(val_renders), compared(val[1]))
         metrics.update(val_psnr=vm["psnr"], val_ssim=vm["ssim"],
                        val_psnr_per_view=vm["psnr_per_view"],
                        val_ssim_per_view=vm["ssim_per_view"])
-    return metrics, val_renders
+    return metrics
 
 
 def fit(
@@ -530,7 +544,7 @@ def fit(
     # results and metrics
     t0 = time.perf_counter()
     fitted = objective.tf(best_y)
-    renders = np.asarray(objective.render(best_y), np.float32)
+    renders, val_renders = _final_renders(objective, best_y, val)
     final_loss = float(objective.loss_value(best_y)) if not math.isfinite(best_loss) \
         else best_loss
     if not math.isfinite(final_loss) and status in ("max_steps", "converged"):
@@ -538,8 +552,8 @@ def fit(
         status = "nonfinite"
         message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: a "
                    f"render is not finite (eps=0 over empty bins, say)") + resumed_note
-    metrics, val_renders = _view_metrics(objective, best_y, renders, tgt, val,
-                                         bg if loss.endswith("_over") else None)
+    metrics = _view_metrics(renders, tgt, val, val_renders,
+                            bg if loss.endswith("_over") else None)
     err = tf_error(fitted, ground_truth_tf, volume=volume) if ground_truth_tf is not None \
         else None
     t_metrics = time.perf_counter() - t0

@@ -45,9 +45,14 @@ def run(ctx, cfg):
         kw["formula"] = fc.formula
 
     def targets():
-        out = {"_arrays": {"targets": np.asarray(jaxvr.render(scene.volume, gt, train, **kw))}}
+        # training and validation views in one batch: one program to compile, not two
+        both = train if val is None else jaxvr.stack_cameras(
+            [jaxvr.camera_at(c, i) for c in (train, val) for i in range(c.eye.shape[0])])
+        imgs = np.asarray(jaxvr.render(scene.volume, gt, both, **kw))
+        n = train.eye.shape[0]
+        out = {"_arrays": {"targets": imgs[:n]}}
         if val is not None:
-            out["_arrays"]["val_targets"] = np.asarray(jaxvr.render(scene.volume, gt, val, **kw))
+            out["_arrays"]["val_targets"] = imgs[n:]
         return out
 
     ctx.unit("targets", targets)
