@@ -87,7 +87,10 @@ def available_memory() -> int | None:
 def fits_in_memory(n_bytes: float, what: str, name: str) -> None:
     """`ValueError` naming `name` when `what` (a request, in words) needs more than half the
     memory available now (`available_memory`): said before the arrays are allocated, instead of
-    XLA's RESOURCE_EXHAUSTED or the kernel's out-of-memory kill."""
+    XLA's RESOURCE_EXHAUSTED or the kernel's out-of-memory kill. Requests under 64 MiB pass
+    without reading the machine's state (every render asks)."""
+    if n_bytes < 2**26:
+        return
     avail = available_memory()
     if avail is not None and n_bytes > avail / 2:
         raise ValueError(f"{name}: {what} needs about {n_bytes / 2**30:.3g} GiB, and this machine "

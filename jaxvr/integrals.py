@@ -49,8 +49,8 @@ def prefix_sum(x: Float[Array, "..."], axis: int) -> Float[Array, "..."]:
     Recursive doubling (Hillis-Steele): step `k` adds the partial sums `2^k` entries before, so
     each prefix is a balanced tree of depth `ceil(log2 R)`, and the rounding error is `O(log2 R)`
     ulps of the total instead of the `O(R)` of a running sum. `ceil(log2 R)` shifted adds, which
-    XLA fuses: half the compile time of `lax.associative_scan`'s up and down sweeps, whose
-    slices and concatenations were a whole second of a first render (docs/compile-time.md).
+    XLA fuses: a smaller program than `lax.associative_scan`'s up and down sweeps
+    (docs/compile-time.md).
     """
     n = x.shape[axis]
     shift = 1

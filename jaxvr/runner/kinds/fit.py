@@ -30,7 +30,9 @@ def _cameras(n_train, n_val, image_size, dt):
     cams = [jaxvr.camera_at(allc, i) for i in range(k)]
     train = jaxvr.stack_cameras([cams[i] for i in train_idx])
     val = jaxvr.stack_cameras([cams[i] for i in val_idx]) if val_idx else None
-    return train, val
+    # both in one batch, training views first: the targets render in one program
+    both = jaxvr.stack_cameras([cams[i] for i in train_idx + val_idx])
+    return train, val, both
 
 
 def run(ctx, cfg):
@@ -39,15 +41,13 @@ def run(ctx, cfg):
     sc, fc = cfg.scene, cfg.fit
     scene = make_scene(sc)
     gt = scene.mixture(resolution=sc.tf_resolution)
-    train, val = _cameras(fc.n_views, fc.validation_views, sc.image_size, scene.volume.dtype)
+    train, val, both = _cameras(fc.n_views, fc.validation_views, sc.image_size,
+                                scene.volume.dtype)
     kw = {"method": fc.method, "n_slices": fc.n_slices}
     if fc.method != "post":
         kw["formula"] = fc.formula
 
     def targets():
-        # training and validation views in one batch: one program to compile, not two
-        both = train if val is None else jaxvr.stack_cameras(
-            [jaxvr.camera_at(c, i) for c in (train, val) for i in range(c.eye.shape[0])])
         imgs = np.asarray(jaxvr.render(scene.volume, gt, both, **kw))
         n = train.eye.shape[0]
         out = {"_arrays": {"targets": imgs[:n]}}
