@@ -41,8 +41,10 @@ def attenuated_length(x: Float[Array, "*b"]) -> Float[Array, "*b"]:
     small = x < 1e-3
     xs = jnp.where(small, jnp.ones_like(x), x)
     big = -jnp.expm1(-xs) / xs
-    # Taylor series, accurate to < 1e-13 for x < 1e-3.
-    series = 1.0 - x / 2.0 + x * x / 6.0 - x * x * x / 24.0
+    # Taylor series, accurate to < 1e-13 for x < 1e-3, evaluated at 0 where not taken: at a large
+    # x its x**3 overflows, and the discarded branch's 0 * inf is a NaN in the gradient
+    xt = jnp.where(small, x, jnp.zeros_like(x))
+    series = 1.0 - xt / 2.0 + xt * xt / 6.0 - xt * xt * xt / 24.0
     return jnp.where(small, series, big)
 
 

@@ -352,7 +352,10 @@ def exact_segment_unchecked(table, s_front, s_back, d, *, max_cuts=None):
     tau, tau_c = vals[..., 0], vals[..., 1:]
     dl = jnp.asarray(d, ua.dtype)[..., None] * length
     x = dl * tau
-    depth_before = jnp.cumsum(x, axis=-1) - x
+    # exclusive sum by shifting, not cumsum(x) - x: behind a deep piece (5e9) the difference
+    # cancels to 0 in float32 and the pieces after it were left unattenuated (colour 1.63)
+    depth_before = jnp.concatenate(
+        [jnp.zeros_like(x[..., :1]), jnp.cumsum(x, axis=-1)[..., :-1]], axis=-1)
     emission = tau_c * (dl * attenuated_length(x) * jnp.exp(-depth_before))[..., None]
     rgb = jnp.sum(emission, axis=-2)
     alpha = opacity_from_depth(jnp.sum(x, axis=-1))

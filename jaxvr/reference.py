@@ -122,7 +122,9 @@ def _segment(bins: _Bins, s_a, s_b, length, max_cuts: int):
     depth = tau * piece_len
     # emission of a piece: tau c l (1 - e^-x) / x, x -> 0: tau c l
     grow = jnp.where(depth > 0, -jnp.expm1(-depth) / jnp.where(depth > 0, depth, 1.0), 1.0)
-    before = jnp.cumsum(depth, axis=-1) - depth
+    # shifted, not cumsum - depth, which cancels to 0 behind a very deep piece
+    before = jnp.concatenate(
+        [jnp.zeros_like(depth[..., :1]), jnp.cumsum(depth, axis=-1)[..., :-1]], axis=-1)
     rgb = jnp.sum(tau_c * (piece_len * grow * jnp.exp(-before))[..., None], axis=-2)
     return rgb, -jnp.expm1(-jnp.sum(depth, axis=-1))
 

@@ -112,10 +112,15 @@ def _stack_fields(fields) -> Array:
 
 
 def _safe_norm3(a: Array, b: Array, c: Array) -> Array:
-    """`sqrt(a² + b² + c²)` with a finite (zero) derivative where the norm is 0."""
-    s = a * a + b * b + c * c
-    positive = s > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, s, 1)), 0)
+    """`sqrt(a² + b² + c²)` with a finite (zero) derivative where the norm is 0, scaled by the
+    largest component so that the squares neither overflow (components above ~1e19 in float32)
+    nor underflow."""
+    m = jnp.maximum(jnp.maximum(jnp.abs(a), jnp.abs(b)), jnp.abs(c))
+    positive = m > 0
+    ms = jnp.where(positive, m, 1)
+    a, b, c = a / ms, b / ms, c / ms
+    s = jnp.where(positive, a * a + b * b + c * c, 1)  # sqrt's derivative is infinite at 0
+    return jnp.where(positive, ms * jnp.sqrt(s), 0)
 
 
 def _derivative(f: Array, axis: int, h: float) -> Array:
@@ -341,7 +346,14 @@ class Volume(eqx.Module):
         idx = self.field_index(field)
         if name is None:
             name = f"|grad {self.names[idx]}|"
-        return self.with_field(self.gradient_magnitude(field=idx), name=name)
+        grad = self.gradient_magnitude(field=idx)
+        if not _checks.is_tracer(grad) and int(_count_non_finite(grad)):
+            lo, hi = self.value_range(field=idx)
+            raise ValueError(
+                f"field {self.names[idx]!r}: its gradient magnitude overflows {self.dtype} "
+                f"(values {lo:.3g} .. {hi:.3g} at spacing {self.spacing}); rescale the field "
+                "(Volume.normalized) or use float64")
+        return self.with_field(grad, name=name)
 
     def normalized(self, field: int | str, lo: float, hi: float) -> Volume:
         """A new `Volume` with one field rescaled by `(f - lo) / (hi - lo)`.

@@ -7,6 +7,7 @@ import multiprocessing as mp
 import os
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -305,3 +306,38 @@ def test_a_run_directory_that_cannot_be_written_is_one_line_from_the_cli(tmp_pat
     err = capsys.readouterr().err
     assert rc == 1 and err.startswith("error: ") and "Permission denied" in err
     assert str(tmp_path) in err and "Traceback" not in err
+
+
+def test_a_deep_piece_still_attenuates_what_is_behind_the_pieces_before_it():
+    # found by tests/test_properties.py: the exclusive optical depth was cumsum(x) - x, which
+    # cancels to 0 behind a very deep piece (float32: 5e9 after 1), so that piece's emission
+    # was not attenuated by the pieces in front of it: colour 1.63 for an opaque white segment
+    tau = np.array([3e10, 2, 1, 1, 1, 1], "f4")
+    tf = jaxvr.Grid.from_table(tau, np.ones((6, 3), "f4"), domain=[(0.0, 1.0)],
+                               parameterization="bounded")
+    rgb, alpha = jaxvr.exact_segment(tf, jnp.ones((1, 1), jnp.float32),
+                                     jnp.zeros((1, 1), jnp.float32), jnp.ones(1, jnp.float32))
+    assert float(alpha[0]) == pytest.approx(1.0) and float(rgb[0, 0]) == pytest.approx(1.0, 1e-6)
+
+    # the same in the reference's own fixed-step segments (float64: 1e17 after 0.5), and in the
+    # exact ray splitting: white behind a black bin of depth 0.5 is exp(-0.5)
+    f = np.zeros((2, 2, 2))
+    f[1] = 1.0  # the field rises from 0 to 1 along z; the bin edge at 0.5 lies inside a step
+    vol = jaxvr.Volume(f)
+    tf = jaxvr.Grid.from_table(np.array([1.0, 1e17]), np.array([[0.0] * 3, [1.0] * 3]),
+                               domain=[(0, 1)], parameterization="bounded")
+    cam = jaxvr.look_at((0.5, 0.5, -1), (0.5, 0.5, 2), up=(0, -1, 0), image_size=(1, 1),
+                        width=0.1, dtype=jnp.float64)
+    for step in (0.3, None):
+        img = jaxvr.render_reference(vol, tf, cam, subpixels=1, step=step)
+        assert img[0, 0, 3] == pytest.approx(1.0) and img[0, 0, 0] == pytest.approx(
+            np.exp(-0.5), rel=1e-9), step
+
+
+def test_the_attenuated_length_has_a_finite_gradient_where_its_series_would_overflow():
+    # found by tests/test_properties.py: the Taylor branch, discarded for x >= 1e-3, was still
+    # evaluated at x; at x = 2**64 its x**3 overflowed and 0 * inf made the gradient NaN
+    from jaxvr._numerics import attenuated_length
+
+    for x in (np.float32(2.0**64), np.float32(3e38), 1e300):
+        assert np.isfinite(float(jax.grad(attenuated_length)(jnp.asarray(x))))
