@@ -16,13 +16,15 @@ import importlib
 import inspect
 import json
 import os
+import re
 import time
 import traceback
 import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["EXTRAS", "atomic_write", "file_errors", "import_extra", "write_json"]
+__all__ = ["EXTRAS", "TEMPORARY_NAME", "atomic_write", "file_errors", "import_extra",
+           "remove_temporaries", "temporary_name", "write_json"]
 
 PathLike = str | os.PathLike
 
@@ -51,7 +53,7 @@ def atomic_write(path: PathLike, write: Callable[[str], None]) -> Path:
     directory, base = os.path.split(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise FileNotFoundError(f"path: the directory {directory} of {path} does not exist")
-    tmp = os.path.join(directory, f".{base}.{uuid.uuid4().hex}.tmp{path.suffix}")
+    tmp = os.path.join(directory, temporary_name(base, path.suffix))
     try:
         write(tmp)
         os.replace(tmp, path)
@@ -66,6 +68,32 @@ def atomic_write(path: PathLike, write: Callable[[str], None]) -> Path:
     return path
 
 
+def temporary_name(base: str, suffix: str) -> str:
+    """The name `atomic_write` gives the temporary file of `base`: `.<base>.<32 hex>.tmp<suffix>`
+    (hidden; its suffix kept for writers that pick a format by extension)."""
+    return f".{base}.{uuid.uuid4().hex}.tmp{suffix}"
+
+
+# what `temporary_name` makes, and nothing a user is likely to own; group 1 is the base
+TEMPORARY_NAME = re.compile(r"\.(.+)\.[0-9a-f]{32}\.tmp(\.[^.]+)?")
+
+
+def remove_temporaries(directory: PathLike) -> int:
+    """Remove every temporary file of `atomic_write` under `directory` (recursively), whatever
+    its age, and return how many. Only for a caller that holds `directory` exclusively (a run
+    directory under its lock): then no live writer owns one, and each is a killed writer's."""
+    removed = 0
+    for root, _, names in os.walk(directory):
+        for name in names:
+            if TEMPORARY_NAME.fullmatch(name):
+                try:
+                    os.unlink(os.path.join(root, name))
+                    removed += 1
+                except OSError:
+                    pass
+    return removed
+
+
 # a temporary file older than this is an orphan of a writer that was killed (SIGKILL, power
 # loss) before it could remove it; younger ones may be another live writer's
 ORPHAN_SECONDS = 60.0
@@ -74,7 +102,6 @@ ORPHAN_SECONDS = 60.0
 def _sweep_orphans(directory: str, base: str, suffix: str, keep: str) -> None:
     """Remove the temporary files of earlier writes of `base` in `directory` that are older than
     `ORPHAN_SECONDS` (best effort: a file that cannot be removed stays)."""
-    prefix, end = f".{base}.", f".tmp{suffix}"
     now = time.time()
     try:
         names = os.listdir(directory)
@@ -82,7 +109,8 @@ def _sweep_orphans(directory: str, base: str, suffix: str, keep: str) -> None:
         return
     for name in names:
         full = os.path.join(directory, name)
-        if not (name.startswith(prefix) and name.endswith(end)) or full == keep:
+        m = TEMPORARY_NAME.fullmatch(name)
+        if m is None or m.group(1) != base or (m.group(2) or "") != suffix or full == keep:
             continue
         try:
             if now - os.stat(full).st_mtime > ORPHAN_SECONDS:

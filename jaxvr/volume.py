@@ -115,7 +115,9 @@ def _safe_norm3(a: Array, b: Array, c: Array) -> Array:
     """`sqrt(a² + b² + c²)` with a finite (zero) derivative where the norm is 0, scaled by the
     largest component so that the squares neither overflow (components above ~1e19 in float32)
     nor underflow."""
-    m = jnp.maximum(jnp.maximum(jnp.abs(a), jnp.abs(b)), jnp.abs(c))
+    # the scale is held constant under differentiation: the norm is homogeneous of degree 1 in
+    # it, so the derivative is exact, and no ms**-2 (infinite for ms < ~1e-19 in float32) forms
+    m = jax.lax.stop_gradient(jnp.maximum(jnp.maximum(jnp.abs(a), jnp.abs(b)), jnp.abs(c)))
     positive = m > 0
     ms = jnp.where(positive, m, 1)
     a, b, c = a / ms, b / ms, c / ms

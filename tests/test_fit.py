@@ -129,7 +129,7 @@ def test_l1_has_no_residual_form():
         obj.residuals(p)
 
 
-@pytest.mark.parametrize("loss", ["l2", "l1_over"])
+@pytest.mark.parametrize("loss", ["l2", pytest.param("l1_over", marks=pytest.mark.slow)])
 def test_objective_gradient_matches_finite_differences(loss):
     """The whole fit objective (render, masks, weights, loss, three regularisers) in float64:
     reverse-mode gradient and forward-mode JVP against a central finite difference."""
@@ -315,7 +315,7 @@ def test_resume_reaches_the_uninterrupted_result(problem, tmp_path):
     assert load_checkpoint(ck)["step"] == 3
     assert [f for f in os.listdir(tmp_path) if f != "fit.npz"] == []  # no temporary files
     rest = fit(*args, max_steps=6, resume=ck, **RESUME)
-    assert rest.steps == 6 and "resumed at step 3" in rest.message
+    assert rest.steps == 6 and "resumed at step 3" in rest.resumed
     assert_close(rest.history["loss"], full.history["loss"], rtol=1e-6, what="loss history")
     for a, b in zip(jax.tree_util.tree_leaves(rest.params),
                     jax.tree_util.tree_leaves(full.params), strict=True):

@@ -303,7 +303,9 @@ def test_formula_grads_2d(group):
     _check(f, tuple(args), order=1, modes=("rev",))
 
 
-@pytest.mark.parametrize("group", sorted(FORMULA_GROUPS))
+# the 3-D tables' kraus+engel case compiles for ~40 s: opt-in (exact stays in the default run)
+@pytest.mark.parametrize("group", [pytest.param(g, marks=pytest.mark.slow) if g == "kraus+engel"
+                                   else g for g in sorted(FORMULA_GROUPS)])
 def test_formula_grads_3d(group):
     """3-D, a random table: exact to order 2 forward and order 1 reverse; kraus+engel (64 reads)
     to order 1 in reverse mode (their second-order reverse-over-reverse program alone takes

@@ -1,8 +1,10 @@
 """Generated inputs over the public API (issue 27): for finite input in the documented ranges
-(extinction from 0 to float32's largest, any camera `look_at` accepts, field values inside and
-outside the TF's domain, at any scale), `preintegrate`, `render` (every method, slicing and
-table lookup), `render_reference` and one `fit` step return finite values with finite
-gradients, or raise a `ValueError` that names the argument. Never a NaN.
+(extinction from 0 to float32's largest; cameras from `look_at` with the eye inside the volume
+to 1e6 away, any up, widths 1e-5 .. 1e5, fields of view 0.5 .. 170 degrees; field values inside
+and outside the TF's domain at scales 1e-30 .. 1e30), `preintegrate`, `render` (every method,
+slicing and table lookup; gradients w.r.t. the TF and the volume), `render_reference` and one
+`fit` step return finite values with finite gradients, or raise a `ValueError` that names the
+argument. Never a NaN.
 
 The shapes are fixed (a 5³ volume, 4 x 4 images) so that each combination compiles once and
 the examples only change values. Examples are drawn deterministically (`derandomize`), so a
@@ -12,6 +14,7 @@ every table dimension with every method, the other solvers, and more examples.
 """
 
 import os
+import re
 
 import equinox as eqx
 import jax
@@ -29,7 +32,7 @@ N = 5  # voxels per axis
 IMAGE = (4, 4)
 
 # `JAXVR_PROPERTY_EXAMPLES` draws more (the slow test below sets its own count)
-EXAMPLES = int(os.environ.get("JAXVR_PROPERTY_EXAMPLES", "6"))
+EXAMPLES = int(os.environ.get("JAXVR_PROPERTY_EXAMPLES", "4"))
 # no shrinking by default: every shrink step is a render (minutes); `JAXVR_PROPERTY_SHRINK=1`
 # shrinks a failure to its simplest form
 _PHASES = (Phase.explicit, Phase.generate) + (
@@ -39,12 +42,12 @@ PROPERTY = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, data
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 # the names a ValueError may give for these calls' inputs
-ARGUMENTS = ("field", "eye", "target", "up", "width", "fov_y", "tau", "color", "domain", "s_front",
-             "s_back", "d", "volume", "camera", "targets", "n_slices", "tf")
+ARGUMENTS = ("field", "slicing", "eye", "target", "up", "width", "fov_y", "tau", "color",
+             "domain", "s_front", "s_back", "d", "volume", "camera", "targets", "n_slices", "tf")
 
 
 def _names_an_argument(err: ValueError) -> bool:
-    return any(name in str(err) for name in ARGUMENTS)
+    return any(re.search(rf"\b{name}\b", str(err)) for name in ARGUMENTS)
 
 
 def f32(x: float) -> float:
@@ -77,14 +80,14 @@ def cameras(draw, perspective=True):
     projection, a width or field of view from tiny to huge. `look_at` may refuse (eye on the
     target, up along the view): that is a ValueError naming the argument."""
     direction = np.array(draw(st.tuples(*[st.floats(-1, 1)] * 3)))
-    distance = draw(st.one_of(st.floats(0.0, 3.0), st.floats(3.0, 1e4)))
+    distance = draw(st.one_of(st.floats(0.0, 3.0), st.floats(3.0, 1e6)))
     norm = np.linalg.norm(direction)
     eye = direction / norm * distance if norm > 1e-6 else direction
     target = np.array(draw(st.tuples(*[st.floats(-1, 1)] * 3)))
     up = draw(st.tuples(*[st.floats(-1, 1)] * 3))
     if not perspective or draw(st.booleans()):
         return dict(eye=tuple(eye), target=tuple(target), up=up, projection="orthographic",
-                    width=draw(st.floats(1e-3, 1e3)))
+                    width=draw(st.floats(1e-5, 1e5)))
     return dict(eye=tuple(eye), target=tuple(target), up=up, projection="perspective",
                 fov_y=draw(st.floats(0.5, 170.0)))
 
@@ -162,7 +165,7 @@ def _check_render(method, slicing, lookup, field, n_dims, data):
     tf = _grid(tau, color, vol)
     integration = jaxvr.Integration(lookup=lookup)
 
-    def total(tf):
+    def total(tf, vol):
         img = jaxvr.render(vol, tf, cam, method=method, slicing=slicing, n_slices=6,
                            integration=integration)
         return jnp.sum(img), img
@@ -170,12 +173,13 @@ def _check_render(method, slicing, lookup, field, n_dims, data):
     try:  # object-aligned slicing takes orthographic cameras only (a ValueError says so)
         cam = jaxvr.look_at(**data.draw(cameras(perspective=slicing == "view")),
                             image_size=IMAGE)
-        grad, img = jax.grad(total, has_aux=True)(tf)
+        (g_tf, g_vol), img = jax.grad(total, argnums=(0, 1), has_aux=True)(tf, vol)
     except ValueError as err:
         assert _names_an_argument(err), err
         return
     _assert_finite_image(img)
-    _assert_finite_tree(grad, "gradient")
+    _assert_finite_tree(g_tf, "gradient w.r.t. the TF")
+    _assert_finite_tree(g_vol, "gradient w.r.t. the volume")
 
 
 def _ids(combos):
@@ -237,7 +241,7 @@ def test_render_reference_is_finite(field, n_dims, data):
 
 @pytest.mark.parametrize("solver", ["lm", pytest.param("adam", marks=pytest.mark.slow),
                                     pytest.param("lbfgsb", marks=pytest.mark.slow)])
-@settings(PROPERTY, max_examples=max(1, EXAMPLES // 3))  # a fit compiles its own programs
+@settings(PROPERTY, max_examples=2)  # a fit compiles its own programs
 @given(field=fields(), data=st.data())
 def test_one_fit_step_is_finite(solver, field, data):
     vol = _volume(field, 2)

@@ -260,9 +260,9 @@ def test_a_killed_writers_temporary_file_is_swept_by_the_next_write(tmp_path):
     `ORPHAN_SECONDS`, and leaves a young one (another live writer's) alone."""
     from jaxvr import _files
 
-    old = tmp_path / ".ck.npz.0123abcd.tmp.npz"
-    young = tmp_path / ".ck.npz.4567efab.tmp.npz"
-    other = tmp_path / ".other.npz.0123abcd.tmp.npz"
+    old = tmp_path / _files.temporary_name("ck.npz", ".npz")
+    young = tmp_path / _files.temporary_name("ck.npz", ".npz")
+    other = tmp_path / _files.temporary_name("other.npz", ".npz")
     for p in (old, young, other):
         p.write_bytes(b"half a checkpoint")
     stale = time.time() - 2 * _files.ORPHAN_SECONDS
@@ -276,6 +276,25 @@ def test_a_killed_writers_temporary_file_is_swept_by_the_next_write(tmp_path):
     _files.atomic_write(tmp_path / "ck.npz", write)
     assert (tmp_path / "ck.npz").read_bytes() == b"whole"
     assert not old.exists() and young.exists() and other.exists()
+
+
+def test_taking_a_run_directorys_lock_removes_every_temporary_file_in_it(tmp_path):
+    """Under the run directory's lock no other writer is alive: a killed run's temporary files
+    go, however young and in whichever subfolder; files that only look alike stay."""
+    from jaxvr import _files
+
+    (tmp_path / "units").mkdir()
+    partial = [tmp_path / _files.temporary_name("status.json", ".json"),
+               tmp_path / "units" / _files.temporary_name("a.json", ".json"),
+               tmp_path / "units" / _files.temporary_name("noext", "")]
+    kept = [tmp_path / "units" / "a.json", tmp_path / ".notes.tmp",
+            tmp_path / ".a.json.0123abcd.tmp.json",
+            tmp_path / "a.0123456789abcdef0123456789abcdef.tmp"]
+    for p in partial + kept:
+        p.write_bytes(b"x")
+    with RunLock(tmp_path) as lock:
+        assert lock.removed_temporaries == 3
+    assert not any(p.exists() for p in partial) and all(p.exists() for p in kept)
 
 
 # ---- the CLI: one line, not a traceback (item 7)
@@ -341,3 +360,27 @@ def test_the_attenuated_length_has_a_finite_gradient_where_its_series_would_over
 
     for x in (np.float32(2.0**64), np.float32(3e38), 1e300):
         assert np.isfinite(float(jax.grad(attenuated_length)(jnp.asarray(x))))
+
+
+@pytest.mark.parametrize("scale", [1e-25, 1.0, 1e25])
+def test_the_gradient_magnitude_and_its_derivative_hold_at_any_scale(scale):
+    # found by tests/test_properties.py: the squares of the central differences overflowed
+    # float32 above ~1.8e19 (an infinite magnitude of finite data); the derivative w.r.t. the
+    # field is checked against the float64 computation of the same differences
+    rng = np.random.default_rng(3)
+    f64 = rng.uniform(-1, 1, (4, 5, 6)) * scale
+    vol = jaxvr.Volume(f64.astype("f4"), spacing=(0.5, 1.0, 2.0))
+    mag, grad = jax.value_and_grad(lambda v: jnp.sum(v.gradient_magnitude()))(vol)
+    ref = jaxvr.Volume(f64.astype("f4").astype("f8"), spacing=(0.5, 1.0, 2.0))
+    rmag, rgrad = jax.value_and_grad(lambda v: jnp.sum(v.gradient_magnitude()))(ref)
+    assert np.isfinite(float(mag)) and float(mag) == pytest.approx(float(rmag), rel=1e-5)
+    g, rg = np.asarray(grad.fields), np.asarray(rgrad.fields)
+    assert np.all(np.isfinite(g)) and np.allclose(g, rg, rtol=1e-4, atol=1e-4 * np.abs(rg).max())
+
+
+def test_a_gradient_magnitude_beyond_the_dtype_names_the_field():
+    f = np.zeros((3, 3, 3), "f4")
+    f[1] = 3e38
+    vol = jaxvr.Volume(f, spacing=(0.01, 0.01, 0.01), names=["density"])
+    with pytest.raises(ValueError, match="field 'density'.*overflows float32.*rescale"):
+        vol.with_gradient_magnitude()

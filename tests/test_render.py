@@ -226,11 +226,12 @@ def _image_grad_jvp(vol, tf, cam, target, v, **kw):
     return img, g, jax.jvp(lambda r: loss(r)[0], (tf.raw_tau,), (v,))[1]
 
 
-# the 48-pixel cases run every batch kind (big, full, small); one batch only under -m slow
+# the 48-pixel cases run every batch kind (big, full, small); one batch only, and post's
+# 48-pixel case (the frustum's covers the same scheduler), under -m slow
 @pytest.mark.parametrize("method, batch_pixels, chunk", [
     pytest.param("post", None, 2, marks=pytest.mark.slow),
     pytest.param("frustum", None, 2, marks=pytest.mark.slow),
-    ("frustum", 48, 3), ("post", 48, 3)])
+    ("frustum", 48, 3), pytest.param("post", 48, 3, marks=pytest.mark.slow)])
 def test_scheduled_tiles_give_the_one_tile_image_and_gradient(method, batch_pixels, chunk):
     # tiles in batches, chunk by chunk, skipping the pairs that see no non-empty brick (here the
     # tiles whose rays miss the volume and the TF's empty bins): image, jvp and gradient w.r.t.

@@ -91,6 +91,9 @@ class FitResult:
       ground truth's exact bin means, over all bins and weighted by how many voxels fall in
       each bin (`*_occupied`: the part of the TF the data can determine); else None.
     - `checkpoint`: the last checkpoint written (path) or None.
+    - `resumed`: with `resume`, a sentence saying from which step and file the fit went on
+      (kept apart from `message`, which says how the fit ended, the same as an uninterrupted
+      fit's); else None.
     """
 
     tf: AbstractTF
@@ -108,6 +111,7 @@ class FitResult:
     metrics: dict
     tf_error: dict | None
     checkpoint: str | None
+    resumed: str | None = None
 
     @property
     def converged(self) -> bool:
@@ -119,6 +123,8 @@ class FitResult:
         m = self.metrics
         lines = [f"{self.solver}: {self.status} after {self.steps} steps "
                  f"(best {self.best_step}), loss {self.loss:.4g} -- {self.message}"]
+        if self.resumed:
+            lines.append(self.resumed)
         psnr = [f"train PSNR {m['train_psnr']:.2f} dB, SSIM {m['train_ssim']:.4f}"]
         if "val_psnr" in m:
             psnr.append(f"validation PSNR {m['val_psnr']:.2f} dB, SSIM {m['val_ssim']:.4f}")
@@ -270,11 +276,11 @@ def _resumed(resume, y, state, history, solver_name, init):
         history[k] = list(np.asarray(ck["history"].get(k, np.full(start, np.nan))))
     if ck["meta"].get("solver") == solver_name:
         state = restore(state, ck["state"], "solver-state")
-        note = f" (resumed at step {start} from {os.fspath(resume)})"
+        note = f"resumed at step {start} from {os.fspath(resume)}"
     else:
         state = init(y)
-        note = (f" (resumed at step {start} from {os.fspath(resume)}; its solver "
-                f"{ck['meta'].get('solver')!r} differs, so the solver state was re-initialised)")
+        note = (f"resumed at step {start} from {os.fspath(resume)}; its solver "
+                f"{ck['meta'].get('solver')!r} differs, so the solver state was re-initialised")
     return y, state, best_y, best_loss, best_step, start, note
 
 
@@ -471,7 +477,7 @@ def fit(
     if track_gradients:
         history["grad_norm"] = []
     start, best_y, best_loss, best_step = 0, y, math.inf, 0
-    resumed_note = ""
+    resumed_note = None
     if resume is not None:
         y, state, best_y, best_loss, best_step, start, resumed_note = _resumed(
             resume, y, state, history, driver.name,
@@ -539,7 +545,6 @@ def fit(
         written = write(ckpt_path)
     if not math.isfinite(best_loss):  # no finite step at all: keep the start
         best_y, best_step = y if _finite_tree(y) else best_y, step
-    message += resumed_note
 
     # results and metrics
     t0 = time.perf_counter()
@@ -551,7 +556,7 @@ def fit(
         # a solver may end its budget (or its test) without ever seeing a finite loss
         status = "nonfinite"
         message = (f"the loss was NaN/Inf at every step ({step} steps) and at the start: a "
-                   f"render is not finite (eps=0 over empty bins, say)") + resumed_note
+                   f"render is not finite (eps=0 over empty bins, say)")
     metrics = _view_metrics(renders, tgt, val, val_renders,
                             bg if loss.endswith("_over") else None)
     err = tf_error(fitted, ground_truth_tf, volume=volume) if ground_truth_tf is not None \
@@ -566,7 +571,7 @@ def fit(
         steps=step, best_step=best_step, loss=final_loss,
         history={k: np.asarray(v, np.float64) for k, v in history.items()},
         timings=timings, renders=renders, val_renders=val_renders, metrics=metrics,
-        tf_error=err, checkpoint=written,
+        tf_error=err, checkpoint=written, resumed=resumed_note,
     )
 
 

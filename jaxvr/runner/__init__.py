@@ -67,9 +67,10 @@ def run(config, workdir, *, overrides=(), resume: bool = True, progress: bool | 
     h = config_hash(cfg)
     run_dir = find_resumable(workdir, h) if resume else None
     if run_dir is None:
+        run_dir = create_run_dir(workdir, cfg.run_name, h)
+    if not (run_dir / "status.json").exists():  # new, or killed before its set-up was written
         from .environment import environment
 
-        run_dir = create_run_dir(workdir, cfg.run_name, h)
         atomic_write_text(run_dir / "config.yaml", to_yaml(cfg))
         write_json(run_dir / "environment.json", environment())
         write_json(run_dir / "status.json", {"state": "created", "config_hash": h,
@@ -113,35 +114,48 @@ def _execute(run_dir: Path, cfg: Config, *, progress) -> Path:
     from .report import write_report
     from .rundir import RunLock
 
-    with RunLock(run_dir):
+    with RunLock(run_dir) as lock:
         status = read_status(run_dir)
         if status.get("state") == "complete":
             raise RunDirError(f"{run_dir} is complete; it is never written again")
+        # "running" with the lock free: the last attempt was killed (SIGKILL, power loss) and
+        # could not say so; its partial files are gone (the lock removed them), its units kept
+        killed = status.get("state") == "running"
+        if killed:
+            status["killed_attempts"] = int(status.get("killed_attempts", 0)) + 1
         status.update(state="running", started=_now(),
                       attempts=int(status.get("attempts", 0)) + 1)
         status.pop("error", None)
-        write_json(run_dir / "status.json", status)
         ctx = RunContext(run_dir, progress=progress)
+        if killed:
+            ctx.note(f"attempt {status['attempts'] - 1} was killed while running; resumed "
+                     f"(its finished units kept, {lock.removed_temporaries} partial file(s) "
+                     "removed)")
         env = read_json(run_dir / "environment.json")
         config_yaml = (run_dir / "config.yaml").read_text()
+        # everything from here in the try: Ctrl-C at any moment (during the report or the last
+        # status write included) leaves the run "interrupted", never "running" or "complete";
+        # a resume recomputes no finished unit and writes the report again
         try:
+            write_json(run_dir / "status.json", status)
             with _precision(cfg):
                 out = kinds.KIND_FUNCTIONS[cfg.kind](ctx, cfg) or {}
+            status.update(state="complete", finished=_now(), units_computed=ctx.computed,
+                          units_reused=ctx.reused)
+            write_report(ctx, config_yaml=config_yaml, environment=env, status=status,
+                         title=out.get("title", f"{cfg.run_name} ({cfg.kind})"),
+                         summary=out.get("summary", {}))
+            write_json(run_dir / "status.json", status)  # last: "complete" means all is written
         except BaseException as err:
             state = "interrupted" if isinstance(err, KeyboardInterrupt) else "failed"
             status.update(state=state, failed=_now(), units_computed=ctx.computed,
                           units_reused=ctx.reused,
                           error="".join(traceback.format_exception_only(err)).strip())
+            status.pop("finished", None)
             write_json(run_dir / "status.json", status)
             ctx.note(f"run {state}: {status['error'] or 'KeyboardInterrupt'}; resume with "
                      f"`jaxvr run --resume {run_dir}`")
             write_report(ctx, config_yaml=config_yaml, environment=env, status=status,
                          title=f"{cfg.run_name} ({cfg.kind}): {state}", summary={})
             raise
-        status.update(state="complete", finished=_now(), units_computed=ctx.computed,
-                      units_reused=ctx.reused)
-        write_report(ctx, config_yaml=config_yaml, environment=env, status=status,
-                     title=out.get("title", f"{cfg.run_name} ({cfg.kind})"),
-                     summary=out.get("summary", {}))
-        write_json(run_dir / "status.json", status)  # last: "complete" means all is written
     return run_dir

@@ -35,7 +35,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxvr._files import atomic_write
+from jaxvr._files import atomic_write, remove_temporaries
 
 __all__ = ["RunContext", "RunDirError", "Table", "atomic_write_bytes", "atomic_write_text",
            "create_run_dir", "find_resumable", "read_status"]
@@ -121,17 +121,21 @@ def create_run_dir(workdir, name: str, config_hash: str) -> Path:
 
 
 def find_resumable(workdir, config_hash: str) -> Path | None:
-    """The newest unfinished run directory in `workdir` for the config with this hash."""
+    """The newest unfinished run directory in `workdir` for the config with this hash: one whose
+    status says so, or one of `create_run_dir`'s names for this hash that has no status yet (a
+    run killed while setting its directory up, which the caller sets up again)."""
     workdir = Path(workdir)
     if not workdir.is_dir():
         return None
     found = []
+    ours = re.compile(rf".+-\d{{8}}-\d{{6}}-{re.escape(config_hash)}(-\d+)?")
     for d in workdir.iterdir():
         try:
             st = read_status(d) if d.is_dir() else {}
         except (OSError, ValueError):  # not a run of ours (or a torn file): not resumable
             continue
-        if st.get("config_hash") == config_hash and st.get("state") != "complete":
+        unset = not st and d.is_dir() and ours.fullmatch(d.name) is not None
+        if unset or (st.get("config_hash") == config_hash and st.get("state") != "complete"):
             found.append((d.stat().st_mtime, d))
     return max(found)[1] if found else None
 
@@ -145,6 +149,7 @@ class RunLock:
     def __init__(self, run_dir: Path):
         self.path = run_dir / ".lock"
         self.fd = None
+        self.removed_temporaries = 0
 
     def __enter__(self):
         import fcntl
@@ -172,6 +177,8 @@ class RunLock:
             os.ftruncate(fd, 0)
             os.pwrite(fd, str(os.getpid()).encode(), 0)
             self.fd = fd
+            # ours alone now: a temporary file left here is a killed writer's, whatever its age
+            self.removed_temporaries = remove_temporaries(self.path.parent)
             return self
         raise RunDirError(f"could not lock {self.path.parent}")
 

@@ -46,6 +46,17 @@ def stop_if_interrupted(result) -> None:
         raise KeyboardInterrupt(f"{result.solver}: {result.message}")
 
 
+def note_resumed(ctx, results) -> None:
+    """A run note for each fit unit that went on from a checkpoint (its `resumed` sentence, the
+    path relative to the run directory): said once, apart from the tables, which read the same
+    as an uninterrupted run's."""
+    import os
+
+    for res in results:
+        if res.get("resumed"):
+            ctx.note(f"fit {res['solver']}: " + res["resumed"].replace(f"{ctx.dir}{os.sep}", ""))
+
+
 def display(rgba, background=(1.0, 1.0, 1.0)) -> np.ndarray:
     """sRGB `(H, W, 3)` in [0, 1] of a premultiplied linear image over `background`."""
     import jaxvr.io

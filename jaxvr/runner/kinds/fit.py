@@ -18,7 +18,7 @@ import jaxvr
 
 from ..rundir import Table
 from ..scenes import make_scene
-from ._common import display, figure, plot_loss, solver_options, stop_if_interrupted
+from ._common import display, figure, note_resumed, plot_loss, solver_options, stop_if_interrupted
 
 
 def _cameras(n_train, n_val, image_size, dt):
@@ -85,6 +85,7 @@ def run(ctx, cfg):
                                for i in range(len(res.val_renders))})
             table = res.tf.table()
             return {"solver": res.solver, "status": res.status, "message": res.message,
+                    "resumed": res.resumed,
                     "steps": res.steps, "best_step": res.best_step, "loss": res.loss,
                     "history": {k: np.asarray(v).tolist() for k, v in res.history.items()},
                     "timings": res.timings,
@@ -95,6 +96,7 @@ def run(ctx, cfg):
         return uid, unit
 
     results = ctx.map_units([make(s) for s in fc.solvers], desc="fit")
+    note_resumed(ctx, results)
     for i in range(min(4, len(tgt))):
         ctx.save_image(f"target.view{i}", tgt[i])
     if vtgt is not None:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -28,8 +27,8 @@ import jaxvr
 from jaxvr import tf as tfs
 from jaxvr.views import load_views
 
-from ..rundir import Table
-from ._common import display, figure, plot_loss, solver_options, stop_if_interrupted
+from ..rundir import Table, atomic_write_bytes
+from ._common import display, figure, note_resumed, plot_loss, solver_options, stop_if_interrupted
 
 # images without alpha are compared as RGB over the background: `fit.loss` + OVER (LOSSES)
 OVER = "_over"
@@ -269,6 +268,7 @@ def run(ctx, cfg):
                                                              strict=True))]
             m = res.metrics
             return {"solver": res.solver, "status": res.status, "message": res.message,
+                    "resumed": res.resumed,
                     "steps": res.steps, "loss": res.loss,
                     "history": {k: np.asarray(v).tolist() for k, v in res.history.items()},
                     "timings": res.timings, "per_view": per_view,
@@ -278,8 +278,11 @@ def run(ctx, cfg):
         return uid, unit_fn
 
     results = ctx.map_units([make(s) for s in fc.solvers], desc="fit")
+    note_resumed(ctx, results)
     best = max(results, key=lambda x: x["metrics"].get("val_psnr", x["metrics"]["train_psnr"]))
-    shutil.copyfile(ctx.dir / "tf" / f"{best['solver']}.tf.json", ctx.dir / "tf.json")
+    # atomic, as every file of a run: a kill never leaves a torn tf.json
+    atomic_write_bytes(ctx.dir / "tf.json", (ctx.dir / "tf" / f"{best['solver']}.tf.json")
+                       .read_bytes())
 
     for i in range(len(tgt)):
         ctx.save_image(f"target.view{i}", tgt[i], background=bg)
