@@ -4,7 +4,7 @@ The public API is this flat namespace; see the README for a tour.
 """
 
 from . import compile_cache, datasets, io, metrics, views
-from ._render import METHODS, Integration, Phong, Schedule, render
+from ._render import METHODS, Integration, Phong, Schedule, render, render_memory
 from ._slicing import slice_depths
 from .camera import Camera, camera_at, look_at, orbit, stack_cameras
 
@@ -68,6 +68,7 @@ __all__ = [
     "orbit",
     "point_value",
     "render",
+    "render_memory",
     "render_reference",
     "render_sharded",
     "device_mesh",

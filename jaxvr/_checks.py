@@ -2,6 +2,7 @@
 and the value, shape or range it needed, before anything is traced."""
 
 import math
+import os
 
 import jax
 import numpy as np
@@ -71,9 +72,24 @@ def float_dtype(dtype, name: str = "dtype") -> np.dtype:
     return dt
 
 
+# set to 0 to turn the memory checks off (`fits_in_memory`), for a machine whose memory they
+# misjudge
+MEMORY_CHECK_ENV = "JAXVR_MEMORY_CHECK"
+
+
 def available_memory() -> int | None:
-    """Bytes of memory this machine can give a process now (Linux `MemAvailable`), or None where
-    that is unknown."""
+    """Bytes of memory the default device can give a process now: an accelerator's free memory
+    (`memory_stats`: its limit less what is in use), the host's (Linux `MemAvailable`) on CPU;
+    None where that is unknown."""
+    try:
+        device = jax.devices()[0]
+        if device.platform != "cpu":
+            stats = device.memory_stats() or {}
+            if "bytes_limit" in stats:
+                return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+            return None
+    except RuntimeError:
+        return None
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -84,14 +100,19 @@ def available_memory() -> int | None:
     return None
 
 
-def fits_in_memory(n_bytes: float, what: str, name: str) -> None:
-    """`ValueError` naming `name` when `what` (a request, in words) needs more than half the
-    memory available now (`available_memory`): said before the arrays are allocated, instead of
-    XLA's RESOURCE_EXHAUSTED or the kernel's out-of-memory kill. Requests under 64 MiB pass
-    without reading the machine's state (every render asks)."""
-    if n_bytes < 2**26:
+def fits_in_memory(n_bytes: float, what: str, name: str, *, fraction: float = 0.5,
+                   hint: str = "") -> None:
+    """`ValueError` naming `name` when `what` (a request, in words) needs more than `fraction`
+    of the memory available now (`available_memory`; half by default, for requests whose
+    arrays are copied on their way): said before the arrays are allocated, instead of XLA's
+    RESOURCE_EXHAUSTED or the kernel's out-of-memory kill, with `hint` (what to change).
+    Requests under 64 MiB pass without reading the machine's state (every render asks);
+    `JAXVR_MEMORY_CHECK=0` turns the check off."""
+    if n_bytes < 2**26 or os.environ.get(MEMORY_CHECK_ENV, "1") == "0":
         return
     avail = available_memory()
-    if avail is not None and n_bytes > avail / 2:
+    if avail is not None and n_bytes > avail * fraction:
+        more = f"; {hint}" if hint else ""
         raise ValueError(f"{name}: {what} needs about {n_bytes / 2**30:.3g} GiB, and this machine "
-                         f"has {avail / 2**30:.3g} GiB available")
+                         f"has {avail / 2**30:.3g} GiB available{more} ({MEMORY_CHECK_ENV}=0 "
+                         "turns this check off)")

@@ -24,6 +24,8 @@ count by their true length). Front-to-back compositing: `C <- C + (1 - A) C_seg`
 import collections
 import dataclasses
 import difflib
+import inspect
+import typing
 
 import equinox as eqx
 import jax
@@ -34,10 +36,11 @@ from jaxtyping import Array, Float
 from . import _checks
 from ._classify import Integration, Phong, classify, eye_gradient_frustum
 from ._march import march
+from ._memory import check_render_memory, is_differentiated
 from ._numerics import select_clip, select_max
 from ._skipping import active_chunks
 from ._slicing import chunked_slabs, ray_box, resolve_depths
-from ._tiling import Schedule, scheduled_tiles, split_tiles
+from ._tiling import Schedule, image_layout, scheduled_tiles, split_tiles
 from .camera import Camera
 from .integrals import IntegralTable, as_integral_table, check_fields
 from .preintegrate import absolute_eps
@@ -69,23 +72,16 @@ def _render_single(volume: Volume, table: IntegralTable, camera: Camera, depths,
     buffering), `classify` per slab (frustum: eye-space gradients from the 8 corner samples),
     in one piece, in bands of rows, or in tiles through `scheduled_tiles` when skipping.
     `schedule` is resolved (`Schedule.resolved`)."""
-    tile, chunk, band_pixels = schedule.tile, schedule.chunk, schedule.band_pixels
+    chunk = schedule.chunk
     skip_empty, early_termination = schedule.skip_empty, schedule.early_termination
     dt = volume.dtype
     corners = method == "frustum"
     h, w = camera.image_size
-    # tiles serve skipping only: without it one tile (tiles run one after another,
-    # docs/tuning.md)
-    use_tiles = tile and (skip_empty or early_termination > 0)
-    ts = min(int(tile), max(h, w)) if use_tiles else max(h, w)  # never pad past one image
-    n_ty, n_tx = -(-h // ts), -(-w // ts)
-    single = n_ty * n_tx == 1  # one tile: the image itself, not padded to a square
-    # one tile of more than `band_pixels` (BAND_PIXELS) runs in bands of whole rows, one after
-    # another
-    n_b = 1 if not single else max(1, min(h, -(-h * w // band_pixels)))
-    bh = -(-h // n_b)
-    n_b = -(-h // bh)
-    hp, wp = (n_b * bh, w) if single else (n_ty * ts, n_tx * ts)
+    layout = image_layout(camera.image_size, schedule)
+    ts, n_ty, n_tx, n_b, bh = (layout.tile, layout.n_ty, layout.n_tx, layout.n_bands,
+                               layout.band_rows)
+    single = not layout.tiled  # one tile: the image itself, not padded to a square
+    hp, wp = layout.padded
     org, drc = (x.astype(dt) for x in camera.rays(corners=corners, size=(hp, wp)))
     oc, dc = (x.astype(dt) for x in camera.rays(corners=False, size=(hp, wp)))
     lo, hi = volume.bounds
@@ -322,6 +318,35 @@ def render(
     has fields. Compiled once per static configuration; differentiable w.r.t. TF parameters and
     volume values.
     """
+    p = _prepare(volume, tf, camera, method=method, n_slices=n_slices,
+                 slice_distance=slice_distance, depths=depths, background=background,
+                 slicing=slicing, oversample=oversample, integration=integration,
+                 schedule=schedule, options=options)
+    _check_memory(p, camera, gradient=None)
+    return _render_impl(p.volume, p.table, camera, p.depths, p.background, method=method,
+                        integration=p.integration, schedule=p.schedule, layouts=p.layouts)
+
+
+class _Prepared(typing.NamedTuple):
+    """A call to `render` checked and resolved (`_prepare`): what its program takes."""
+
+    volume: Volume
+    table: IntegralTable
+    depths: Array
+    background: object
+    slicing: str
+    integration: Integration
+    schedule: Schedule
+    layouts: object
+    n_steps: int
+    method: str
+
+
+def _prepare(volume, tf, camera, *, method, n_slices, slice_distance, depths, background,
+             slicing, oversample, integration, schedule, options) -> _Prepared:
+    """`render`'s arguments checked (a `ValueError` naming the argument) and resolved: the
+    integral table in the volume's dtype, the slice depths or object-aligned layouts, the
+    background, the resolved schedule."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     integration, schedule = render_values(integration, schedule, **options)
@@ -388,10 +413,41 @@ def render(
                          "which surfaceness (Eq. 10) rescales: use empty_tolerance=0 with it")
     schedule = schedule.resolved(method=method, slicing=slicing, image_size=camera.image_size,
                                  n_steps=n_steps)
-    return _render_impl(volume, table, camera, depths, background, method=method,
-                        integration=integration, schedule=schedule, layouts=layouts)
+    return _Prepared(volume, table, depths, background, slicing, integration, schedule, layouts,
+                     n_steps, method)
 
+
+def _check_memory(p: _Prepared, camera: Camera, *, gradient: bool | None) -> int:
+    """`check_render_memory` of a prepared render (`gradient` None: whether its inputs are being
+    differentiated here): the estimated bytes, or a `ValueError` when they exceed what the
+    machine has."""
+    inputs = jax.tree_util.tree_leaves((p.volume, p.table))
+    if gradient is None:
+        gradient = is_differentiated(inputs + jax.tree_util.tree_leaves(camera))
+    return check_render_memory(
+        method=p.method, slicing=p.slicing, image_size=camera.image_size,
+        n_cameras=1 if camera.eye.ndim == 1 else int(camera.eye.shape[0]), n_steps=p.n_steps,
+        schedule=p.schedule, layouts=p.layouts, dtype=p.volume.dtype, gradient=gradient,
+        input_bytes=sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in inputs))
+
+
+def render_memory(volume: Volume, tf, camera: Camera, *, gradient: bool = False,
+                  **render_arguments) -> int:
+    """The bytes `render(volume, tf, camera, **render_arguments)` is estimated to need
+    (`gradient`: together with its reverse mode, as under `jax.grad`), from the image size,
+    cameras, slices, chunking, the band or tile batch marched at once and the dtype, plus the
+    volume and the integral table: what `render` compares with the memory available before it
+    starts (a `ValueError` naming `camera.image_size` when it does not fit; the weights and
+    their check against XLA's allocation within 2x: docs/memory.md). Raises that `ValueError`
+    too, and `render`'s own for invalid arguments."""
+    bound = inspect.signature(render).bind(volume, tf, camera, **render_arguments)
+    bound.apply_defaults()
+    args = dict(bound.arguments)
+    for name in ("volume", "tf", "camera"):
+        del args[name]
+    p = _prepare(volume, tf, camera, **args)
+    return _check_memory(p, camera, gradient=bool(gradient))
 
 __all__ = ["INTEGRATION_OPTIONS", "METHODS", "SCHEDULE_OPTIONS", "SLICINGS", "TRACES",
            "Integration", "Phong", "Schedule", "method_formula_conflict", "render",
-           "render_values"]
+           "render_memory", "render_values"]

@@ -3,6 +3,7 @@ bands and batches), bands of rows, tiles and their default size, and the tile sc
 runs each chunk of slices on its active tiles only, in batches."""
 
 import dataclasses
+import typing
 
 import equinox as eqx
 import jax
@@ -71,6 +72,48 @@ BIG_BATCHES = {"post": 4, "segment": 1, "frustum": 1}
 EIGHTHS_MIN_TILES = 64
 
 
+class ImageLayout(typing.NamedTuple):
+    """How one view-aligned render cuts its `(H, W)` image (`image_layout`): `tiled` (several
+    `tile` x `tile` tiles, `n_ty` x `n_tx`, run by `scheduled_tiles`) or one piece of `n_bands`
+    bands of `band_rows` rows; `padded` `(Hp, Wp)`: the image grown to whole tiles or bands."""
+
+    tiled: bool
+    tile: int
+    n_ty: int
+    n_tx: int
+    n_bands: int
+    band_rows: int
+    padded: tuple[int, int]
+
+
+def image_layout(image_size, schedule: "Schedule") -> ImageLayout:
+    """The `ImageLayout` of an `(H, W)` image under a resolved `schedule`: tiles serve skipping
+    only (without it one tile: tiles run one after another, docs/tuning.md), a tile is never
+    padded past the image, and one tile of more than `band_pixels` runs in bands of whole
+    rows, one after another."""
+    h, w = (int(n) for n in image_size)
+    use_tiles = schedule.tile and schedule.skipping
+    ts = min(int(schedule.tile), max(h, w)) if use_tiles else max(h, w)
+    n_ty, n_tx = -(-h // ts), -(-w // ts)
+    if n_ty * n_tx > 1:
+        return ImageLayout(True, ts, n_ty, n_tx, 1, ts, (n_ty * ts, n_tx * ts))
+    n_b = max(1, min(h, -(-h * w // schedule.band_pixels)))
+    bh = -(-h // n_b)
+    n_b = -(-h // bh)
+    return ImageLayout(False, ts, 1, 1, n_b, bh, (n_b * bh, w))
+
+
+def batch_sizes(n_tiles: int, tile: int, schedule: "Schedule") -> list[int]:
+    """`scheduled_tiles`' batch sizes in tiles, largest first: `big_batches` full batches of
+    `kb = batch_pixels / tile^2` tiles, `kb`, and `kb / 8` in images of at least
+    `eighths_min_tiles` tiles (full batches of each but the last, which takes the rest)."""
+    kb = max(1, min(n_tiles, schedule.batch_pixels // (tile * tile)))
+    sizes = {min(n_tiles, schedule.big_batches * kb), kb}
+    if n_tiles >= schedule.eighths_min_tiles:
+        sizes.add(max(1, kb // 8))
+    return sorted(sizes, reverse=True)
+
+
 def scheduled_tiles(tile_functions, tiled, xs, *, method, schedule, n_fields, dt):
     """Render the tiles of `tiled` (`(org, drc, t_in, t_out, ray_len)`, each `(T, ...)`, and
     `active` `(T, C)`) chunk by chunk, each chunk only on its active tiles, a batch of them at
@@ -99,14 +142,8 @@ def scheduled_tiles(tile_functions, tiled, xs, *, method, schedule, n_fields, dt
     post batch of `BIG_BATCHES["post"] kb` tiles holds that many times the residuals)."""
     org, drc, t_in, t_out, t_len, active = tiled
     n_t, ts = t_in.shape[0], t_in.shape[1]
-    kb = max(1, min(n_t, schedule.batch_pixels // (ts * ts)))
     early_termination = schedule.early_termination
-    # batch sizes in tiles, largest first: full batches of each but the last, which takes the
-    # rest
-    sizes = {min(n_t, schedule.big_batches * kb), kb}
-    if n_t >= schedule.eighths_min_tiles:
-        sizes.add(max(1, kb // 8))
-    sizes = sorted(sizes, reverse=True)
+    sizes = batch_sizes(n_t, ts, schedule)
     post = method == "post"
     corner = org.shape[1]
     buf_shape = (n_t, 1, 1, n_fields) if post else (n_t, corner, corner, n_fields)
@@ -273,4 +310,5 @@ class Schedule(eqx.Module):
 
 
 __all__ = ["BAND_PIXELS", "BATCH_PIXELS", "BIG_BATCHES", "DEFAULT_CHUNK", "EIGHTHS_MIN_TILES",
-           "Schedule", "auto_tile", "resolve_tile", "scheduled_tiles", "split_tiles"]
+           "ImageLayout", "Schedule", "auto_tile", "batch_sizes", "image_layout", "resolve_tile",
+           "scheduled_tiles", "split_tiles"]

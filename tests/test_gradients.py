@@ -291,7 +291,10 @@ def test_formula_grads_1d(group):
         _check(f, tuple(args), order=1, modes=("rev",))
 
 
-@pytest.mark.parametrize("group", sorted(FORMULA_GROUPS))
+# the 2-D kraus+engel case compiles for ~40 s: opt-in (its formulas' gradients are checked in
+# 1-D, the 2-D tables' by exact, in the default run)
+@pytest.mark.parametrize("group", [pytest.param(g, marks=pytest.mark.slow) if g == "kraus+engel"
+                                   else g for g in sorted(FORMULA_GROUPS)])
 def test_formula_grads_2d(group):
     """2-D, linear and nearest lookups, to order 2 in forward mode and order 1 in reverse mode
     (the full check, whose reverse-over-reverse programs dominate the compile time, is in

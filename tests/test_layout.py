@@ -194,7 +194,7 @@ LAYERS = {
     2: ("jaxvr.tf", "jaxvr.volume", "jaxvr.camera"),
     3: ("jaxvr.integrals", "jaxvr.preintegrate", "jaxvr._ray_splitting"),
     4: ("jaxvr._slicing", "jaxvr._skipping", "jaxvr._classify", "jaxvr._march", "jaxvr._tiling",
-        "jaxvr.shearwarp"),
+        "jaxvr._memory", "jaxvr.shearwarp"),
     5: ("jaxvr._render", "jaxvr.reference", "jaxvr.sharding", "jaxvr.internals"),
     6: ("jaxvr.fitting", "jaxvr.io", "jaxvr._volume_files", "jaxvr.views", "jaxvr._view_images",
         "jaxvr._camera_files", "jaxvr.datasets", "jaxvr.metrics", "jaxvr.peers"),

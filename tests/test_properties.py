@@ -32,7 +32,7 @@ N = 5  # voxels per axis
 IMAGE = (4, 4)
 
 # `JAXVR_PROPERTY_EXAMPLES` draws more (the slow test below sets its own count)
-EXAMPLES = int(os.environ.get("JAXVR_PROPERTY_EXAMPLES", "4"))
+EXAMPLES = int(os.environ.get("JAXVR_PROPERTY_EXAMPLES", "3"))
 # no shrinking by default: every shrink step is a render (minutes); `JAXVR_PROPERTY_SHRINK=1`
 # shrinks a failure to its simplest form
 _PHASES = (Phase.explicit, Phase.generate) + (

@@ -183,11 +183,12 @@ def test_frustum_covers_thin_curves():
 # Gradients, batching, retracing
 
 
-# every method with a 2-D TF; 1-D tables by default with post only (the 1-D box means of
-# segment and frustum are checked in test_gradients), the rest under -m slow
+# post and frustum with a 2-D TF, post with a 1-D one (the box means of segment and frustum
+# are checked in test_gradients, segment's render gradient in test_properties), the rest under
+# -m slow
 @pytest.mark.parametrize(("ndim", "method"), [
-    pytest.param(n, m, marks=pytest.mark.slow) if n == 1 and m != "post" else (n, m)
-    for n in (1, 2) for m in ("post", "segment", "frustum")])
+    pytest.param(n, m, marks=pytest.mark.slow) if (n == 1 and m != "post") or m == "segment"
+    else (n, m) for n in (1, 2) for m in ("post", "segment", "frustum")])
 def test_loss_gradient_matches_finite_differences(method, ndim):
     vol = datasets.default_scene(n=10)
     vol = jaxvr.Volume(vol.fields[:ndim].astype(F64), spacing=vol.spacing, origin=vol.origin)
@@ -637,7 +638,8 @@ def test_empty_space_skipping_leaves_the_image_unchanged(method):
 
 
 @pytest.mark.parametrize(("method", "formula", "slicing", "projection"), [
-    ("post", "kraus", "view", "orthographic"),
+    # view-aligned orthographic skipping is the perspective case's with parallel rays
+    pytest.param("post", "kraus", "view", "orthographic", marks=pytest.mark.slow),
     pytest.param("frustum", "kraus", "view", "orthographic", marks=pytest.mark.slow),
     ("segment", "engel", "view", "perspective"), ("segment", "kraus", "object", "orthographic")])
 def test_empty_tolerance_skips_a_faint_haze_within_its_bound(method, formula, slicing,

@@ -79,6 +79,7 @@ def test_every_principal_axis_matches_the_reference(ml, direction, method):
     assert e_obj <= 1.5 * e_view + 1e-3, (e_obj, e_view)
 
 
+@pytest.mark.slow  # ~33 s; the default run matches the reference along every principal axis
 def test_error_falls_with_slices_and_oversampling(ml):
     """More slices along the principal axis (supersampled between voxel slices) converge to the
     point-sampled reference down to an image-space floor (the warp of the intermediate image)
@@ -119,8 +120,9 @@ def test_batched_cameras_equal_a_loop(ml):
         assert_close(batch[i], render(ml, tf, c, method="segment", slicing="object"), atol=1e-12)
 
 
-# segment's object-aligned samples are post's, paired (under -m slow)
-@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.slow) if m == "segment"
+# segment's object-aligned samples are post's, paired, and the frustum's corners are the
+# view-aligned frustum's (its gradient in tests/test_render.py): both under -m slow
+@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.slow) if m != "post"
                                     else m for m in METHODS])
 def test_gradients_match_finite_differences(method):
     """d loss / d (raw TF extinction) and d loss / d (volume values) vs central differences

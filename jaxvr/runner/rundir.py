@@ -38,7 +38,8 @@ import numpy as np
 from jaxvr._files import atomic_write, remove_temporaries
 
 __all__ = ["RunContext", "RunDirError", "Table", "atomic_write_bytes", "atomic_write_text",
-           "create_run_dir", "find_resumable", "read_status"]
+           "STAMP", "create_run_dir", "find_resumable", "read_status", "run_dir_name",
+           "run_dir_pattern"]
 
 _UNIT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+=-]*$")
 
@@ -98,6 +99,23 @@ def read_status(run_dir) -> dict:
     return read_json(p) if p.exists() else {}
 
 
+# a run directory's name: `<name>-<YYYYmmdd-HHMMSS>-<hash>`, then `-2`, `-3`, ... where taken;
+# `create_run_dir` builds it and `run_dir_name` matches it
+STAMP = "%Y%m%d-%H%M%S"
+_STAMP_PATTERN = r"\d{8}-\d{6}"
+
+
+def run_dir_name(name: str, stamp: str, config_hash: str, n: int = 1) -> str:
+    """The `n`-th run directory name of `name` (made safe for a path) started at `stamp`."""
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "run"
+    return f"{safe}-{stamp}-{config_hash}" + ("" if n == 1 else f"-{n}")
+
+
+def run_dir_pattern(config_hash: str) -> re.Pattern:
+    """What `run_dir_name` gives for this hash, whatever the name, stamp and suffix."""
+    return re.compile(rf".+-{_STAMP_PATTERN}-{re.escape(config_hash)}(-\d+)?")
+
+
 def create_run_dir(workdir, name: str, config_hash: str) -> Path:
     """A new, empty run directory `<workdir>/<name>-<YYYYmmdd-HHMMSS>-<hash>` (a `-2`, `-3`, ...
     suffix if that exists). `os.mkdir` fails on an existing directory, so two runs never share
@@ -107,11 +125,9 @@ def create_run_dir(workdir, name: str, config_hash: str) -> Path:
         workdir.mkdir(parents=True)
         # a fresh workdir (runs/ by default) keeps itself out of git
         atomic_write_text(workdir / ".gitignore", "# created by jaxvr run\n*\n")
-    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "run"
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = f"{safe}-{stamp}-{config_hash}"
+    stamp = _dt.datetime.now().strftime(STAMP)
     for i in range(1, 1000):
-        path = workdir / (base if i == 1 else f"{base}-{i}")
+        path = workdir / run_dir_name(name, stamp, config_hash, i)
         try:
             path.mkdir()
         except FileExistsError:
@@ -128,7 +144,7 @@ def find_resumable(workdir, config_hash: str) -> Path | None:
     if not workdir.is_dir():
         return None
     found = []
-    ours = re.compile(rf".+-\d{{8}}-\d{{6}}-{re.escape(config_hash)}(-\d+)?")
+    ours = run_dir_pattern(config_hash)
     for d in workdir.iterdir():
         try:
             st = read_status(d) if d.is_dir() else {}

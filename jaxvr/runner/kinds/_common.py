@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -50,8 +51,6 @@ def note_resumed(ctx, results) -> None:
     """A run note for each fit unit that went on from a checkpoint (its `resumed` sentence, the
     path relative to the run directory): said once, apart from the tables, which read the same
     as an uninterrupted run's."""
-    import os
-
     for res in results:
         if res.get("resumed"):
             ctx.note(f"fit {res['solver']}: " + res["resumed"].replace(f"{ctx.dir}{os.sep}", ""))
