@@ -37,7 +37,9 @@ CASES = [
     (96, 384, 8, "float32", True, "view", 1),
     (96, 64, 8, "float64", False, "view", 1),
     (96, 64, 8, "float32", False, "view", 3),
+    (96, 64, 8, "float32", True, "view", 3),
     (96, 64, 16, "float32", False, "object", 1),
+    (96, 16, 16, "float32", False, "object", 1),
 ]
 QUICK = [CASES[1], CASES[6]]
 

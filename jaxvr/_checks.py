@@ -77,18 +77,17 @@ def float_dtype(dtype, name: str = "dtype") -> np.dtype:
 MEMORY_CHECK_ENV = "JAXVR_MEMORY_CHECK"
 
 
-def available_memory() -> int | None:
-    """Bytes of memory the default device can give a process now: an accelerator's free memory
-    (`memory_stats`: its limit less what is in use), the host's (Linux `MemAvailable`) on CPU;
-    None where that is unknown."""
-    try:
-        device = jax.devices()[0]
-        if device.platform != "cpu":
+def available_memory(device=None) -> int | None:
+    """Bytes of memory a process can have now: on `device` when it is an accelerator (its free
+    memory, `memory_stats`: its limit less what is in use), else the host's (Linux
+    `MemAvailable`); None where that is unknown."""
+    if device is not None and device.platform != "cpu":
+        try:
             stats = device.memory_stats() or {}
-            if "bytes_limit" in stats:
-                return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+        except (RuntimeError, NotImplementedError):
             return None
-    except RuntimeError:
+        if "bytes_limit" in stats:
+            return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
         return None
     try:
         with open("/proc/meminfo") as f:
@@ -101,18 +100,20 @@ def available_memory() -> int | None:
 
 
 def fits_in_memory(n_bytes: float, what: str, name: str, *, fraction: float = 0.5,
-                   hint: str = "") -> None:
+                   hint: str = "", device=None) -> None:
     """`ValueError` naming `name` when `what` (a request, in words) needs more than `fraction`
-    of the memory available now (`available_memory`; half by default, for requests whose
-    arrays are copied on their way): said before the arrays are allocated, instead of XLA's
-    RESOURCE_EXHAUSTED or the kernel's out-of-memory kill, with `hint` (what to change).
+    of the memory available now (`available_memory(device)`, the host's by default; half by
+    default, for requests whose arrays are copied on their way): said before the arrays are
+    allocated, instead of XLA's RESOURCE_EXHAUSTED or the kernel's out-of-memory kill, with
+    `hint` (what to change).
     Requests under 64 MiB pass without reading the machine's state (every render asks);
     `JAXVR_MEMORY_CHECK=0` turns the check off."""
     if n_bytes < 2**26 or os.environ.get(MEMORY_CHECK_ENV, "1") == "0":
         return
-    avail = available_memory()
+    avail = available_memory(device)
     if avail is not None and n_bytes > avail * fraction:
         more = f"; {hint}" if hint else ""
-        raise ValueError(f"{name}: {what} needs about {n_bytes / 2**30:.3g} GiB, and this machine "
+        where = "this machine" if device is None or device.platform == "cpu" else str(device)
+        raise ValueError(f"{name}: {what} needs about {n_bytes / 2**30:.3g} GiB, and {where} "
                          f"has {avail / 2**30:.3g} GiB available{more} ({MEMORY_CHECK_ENV}=0 "
                          "turns this check off)")

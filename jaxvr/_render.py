@@ -36,7 +36,7 @@ from jaxtyping import Array, Float
 from . import _checks
 from ._classify import Integration, Phong, classify, eye_gradient_frustum
 from ._march import march
-from ._memory import check_render_memory, is_differentiated
+from ._memory import check_render_memory, differentiation
 from ._numerics import select_clip, select_max
 from ._skipping import active_chunks
 from ._slicing import chunked_slabs, ray_box, resolve_depths
@@ -178,9 +178,7 @@ def _render_impl(volume, table, camera, depths, background, *, method, integrati
     elif camera.eye.ndim == 2:
         one = lambda args: _render_single(volume, table, *args, method=method,  # noqa: E731
                                           integration=integration, schedule=schedule)
-        if schedule.skipping:
-            # one camera after another, so that the skipping conds stay conds (under vmap a
-            # cond evaluates both branches)
+        if schedule.cameras_in_turn:
             img = jax.lax.map(one, (camera, depths))
         else:
             img = jax.vmap(one)((camera, depths))
@@ -322,7 +320,7 @@ def render(
                  slice_distance=slice_distance, depths=depths, background=background,
                  slicing=slicing, oversample=oversample, integration=integration,
                  schedule=schedule, options=options)
-    _check_memory(p, camera, gradient=None)
+    _check_memory(p, camera, mode="inferred", check=True)
     return _render_impl(p.volume, p.table, camera, p.depths, p.background, method=method,
                         integration=p.integration, schedule=p.schedule, layouts=p.layouts)
 
@@ -417,18 +415,23 @@ def _prepare(volume, tf, camera, *, method, n_slices, slice_distance, depths, ba
                      n_steps, method)
 
 
-def _check_memory(p: _Prepared, camera: Camera, *, gradient: bool | None) -> int:
-    """`check_render_memory` of a prepared render (`gradient` None: whether its inputs are being
-    differentiated here): the estimated bytes, or a `ValueError` when they exceed what the
-    machine has."""
+def _check_memory(p: _Prepared, camera: Camera, *, mode: str | None, check: bool) -> int:
+    """`check_render_memory` of a prepared render (`mode`: `"reverse"`, `"forward"` or None;
+    `"inferred"`: how its inputs are being differentiated here): the estimated bytes, after a
+    `ValueError` (with `check`) when they exceed what the volume's device has."""
     inputs = jax.tree_util.tree_leaves((p.volume, p.table))
-    if gradient is None:
-        gradient = is_differentiated(inputs + jax.tree_util.tree_leaves(camera))
+    if mode == "inferred":
+        mode = differentiation(inputs + jax.tree_util.tree_leaves(camera))
+    arrays = [x for x in inputs if isinstance(x, jax.Array) and not _checks.is_tracer(x)]
+    device = next(iter(arrays[0].devices())) if arrays else jax.devices()[0]
     return check_render_memory(
         method=p.method, slicing=p.slicing, image_size=camera.image_size,
         n_cameras=1 if camera.eye.ndim == 1 else int(camera.eye.shape[0]), n_steps=p.n_steps,
-        schedule=p.schedule, layouts=p.layouts, dtype=p.volume.dtype, gradient=gradient,
-        input_bytes=sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in inputs))
+        schedule=p.schedule, layouts=p.layouts, volume_shape=p.volume.shape,
+        n_fields=p.volume.n_fields,
+        dtype=p.volume.dtype, mode=mode, device=device, check=check,
+        input_bytes=sum(int(np.prod(np.shape(x))) * np.dtype(x.dtype).itemsize
+                        for x in inputs if hasattr(x, "dtype")))
 
 
 def render_memory(volume: Volume, tf, camera: Camera, *, gradient: bool = False,
@@ -436,17 +439,18 @@ def render_memory(volume: Volume, tf, camera: Camera, *, gradient: bool = False,
     """The bytes `render(volume, tf, camera, **render_arguments)` is estimated to need
     (`gradient`: together with its reverse mode, as under `jax.grad`), from the image size,
     cameras, slices, chunking, the band or tile batch marched at once and the dtype, plus the
-    volume and the integral table: what `render` compares with the memory available before it
-    starts (a `ValueError` naming `camera.image_size` when it does not fit; the weights and
-    their check against XLA's allocation within 2x: docs/memory.md). Raises that `ValueError`
-    too, and `render`'s own for invalid arguments."""
+    volume and the integral table. `render` compares what it adds to the volume and table with
+    the memory available on the volume's device before it starts, and raises a `ValueError`
+    naming `camera.image_size` when it does not fit (the weights and their check against XLA's
+    allocation within 2x: docs/memory.md). This function only estimates: it raises `render`'s
+    errors for invalid arguments, never the memory one."""
     bound = inspect.signature(render).bind(volume, tf, camera, **render_arguments)
     bound.apply_defaults()
     args = dict(bound.arguments)
     for name in ("volume", "tf", "camera"):
         del args[name]
     p = _prepare(volume, tf, camera, **args)
-    return _check_memory(p, camera, gradient=bool(gradient))
+    return _check_memory(p, camera, mode="reverse" if gradient else None, check=False)
 
 __all__ = ["INTEGRATION_OPTIONS", "METHODS", "SCHEDULE_OPTIONS", "SLICINGS", "TRACES",
            "Integration", "Phong", "Schedule", "method_formula_conflict", "render",

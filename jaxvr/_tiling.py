@@ -308,6 +308,13 @@ class Schedule(eqx.Module):
         """Whether anything is skipped (empty space or opaque tiles): tiles then serve it."""
         return self.skip_empty or self.early_termination > 0
 
+    @property
+    def cameras_in_turn(self) -> bool:
+        """Whether a batch of cameras renders one camera after another (`lax.map`), not side by
+        side (`vmap`): when skipping, so that its conds stay conds (under vmap a cond evaluates
+        both branches)."""
+        return self.skipping
+
 
 __all__ = ["BAND_PIXELS", "BATCH_PIXELS", "BIG_BATCHES", "DEFAULT_CHUNK", "EIGHTHS_MIN_TILES",
            "ImageLayout", "Schedule", "auto_tile", "batch_sizes", "image_layout", "resolve_tile",

@@ -90,6 +90,14 @@ def plan(volume: Volume, camera: Camera, *, n_slices, slice_distance, oversample
     return tuple(out)
 
 
+def axis_chunk(nk: int, n_s: int, chunk: int) -> int:
+    """The slice steps per chunk along an axis of `nk` voxel slices sampled by `n_s` slices:
+    `chunk`, but a chunk spans at most ~16 voxel slices (its window and slab buffer grow with
+    the span, docs/tuning.md), and at least 2 steps."""
+    step = (nk - 1) / (n_s - 1)
+    return max(2, min(int(chunk), int(round(16 / step))))
+
+
 def _round_up(n, m):
     return -(-n // m) * m
 
@@ -201,9 +209,7 @@ def _render_axis(volume, table, camera, layout, nonempty_k, *, method,
     unit = 1.0 / jnp.abs(va)  # world length of one slice step along a ray
     forward = va > 0
     step = (nk - 1) / (n_s - 1)
-    # A chunk spans at most ~16 voxel slices: its window and slab buffer grow with the span
-    # (docs/tuning.md)
-    chunk = max(2, min(chunk, int(round(16 / step))))
+    chunk = axis_chunk(nk, n_s, chunk)
     ts = jnp.arange(n_s, dtype=dt)
     kpos = jnp.where(forward, ts * step, (nk - 1) - ts * step)  # front to back
     u0 = jnp.minimum(0.0, -(nk - 1) * s_i) - 1.0  # intermediate coordinate of pixel 0

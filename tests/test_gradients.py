@@ -143,7 +143,9 @@ PARAMETERISATIONS = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(PARAMETERISATIONS))
+# the 2-D Gaussian mixture under -m slow (the 3-D one, bounded, and softplus elsewhere stay)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "gauss2-softplus"
+                                  else n for n in sorted(PARAMETERISATIONS)])
 def test_parameterisation_grads(name):
     """`params -> (tau, tau c)`: trainable positions, Cholesky factors, softplus/sigmoid maps."""
     tf = PARAMETERISATIONS[name]()

@@ -12,6 +12,7 @@ import pytest
 import experiments.memory as memory
 import jaxvr
 from jaxvr import _checks
+from jaxvr import _memory as memory_weights
 from jaxvr import _render as renderer
 
 
@@ -20,11 +21,17 @@ def _within_2x(method, case, gradient):
     assert 0.5 <= est / got <= 2.0, (method, case, gradient, est, got)
 
 
-# the cheapest programs of the grid: post forward in one piece, post's gradient over tiles
-@pytest.mark.parametrize("case, gradient", [((48, 32, 8, "float32", False, "view", 1), False),
-                                            ((48, 32, 8, "float32", True, "view", 1), True)])
-def test_the_estimate_is_within_2x_of_xlas_allocation(case, gradient):
-    _within_2x("post", case, gradient)
+# cheap programs of the grid: post and frustum forward in one piece, post's gradient over tiles
+@pytest.mark.parametrize("method, case, gradient", [
+    ("post", (48, 32, 8, "float32", False, "view", 1), False),
+    ("frustum", (32, 16, 8, "float32", False, "view", 1), False),
+    ("post", (48, 32, 8, "float32", True, "view", 1), True)])
+def test_the_estimate_is_within_2x_of_xlas_allocation(method, case, gradient):
+    _within_2x(method, case, gradient)
+
+
+def test_every_method_has_its_weights():
+    assert set(memory_weights.FORWARD) == set(jaxvr.METHODS) == set(memory_weights.GRADIENT)
 
 
 @pytest.mark.slow
@@ -56,13 +63,14 @@ def test_the_gradient_needs_more_and_grows_with_the_slices():
 
 
 def test_a_render_beyond_the_memory_available_is_refused_before_it_is_traced(monkeypatch):
+    monkeypatch.delenv(_checks.MEMORY_CHECK_ENV, raising=False)
     vol, tf = _scene()
     cam = jaxvr.look_at((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), image_size=(2048, 2048), width=2.4)
-    need = jaxvr.render_memory(vol, tf, cam, n_slices=256)
+    need = jaxvr.render_memory(vol, tf, cam, n_slices=256)  # estimates only, never refuses
     grad_need = jaxvr.render_memory(vol, tf, cam, n_slices=256, gradient=True)
     assert grad_need > 2 * need > 2**27
     # between the two: the forward render fits, its gradient does not
-    monkeypatch.setattr(_checks, "available_memory", lambda: (need + grad_need) // 2)
+    monkeypatch.setattr(_checks, "available_memory", lambda device=None: (need + grad_need) // 2)
     traces = renderer.TRACES["render"]
     with pytest.raises(ValueError, match=r"camera\.image_size: a 2048 x 2048 frustum render and "
                                          r"its gradient .* 255 slice steps in chunks of 8, "
@@ -72,15 +80,14 @@ def test_a_render_beyond_the_memory_available_is_refused_before_it_is_traced(mon
     with pytest.raises(ValueError, match="and its gradient"):  # also under jit
         jax.jit(jax.grad(lambda t: jnp.sum(jaxvr.render(vol, t, cam, n_slices=256))))(tf)
     assert renderer.TRACES["render"] == traces  # refused before the render's program
-    with pytest.raises(ValueError, match="render fewer pixels"):
-        jaxvr.render_memory(vol, tf, cam, n_slices=256, gradient=True)
-    # the forward render passes the check (only the check is run: a smaller request renders)
-    assert jaxvr.render_memory(vol, tf, cam, n_slices=256) == need
-    monkeypatch.setenv(_checks.MEMORY_CHECK_ENV, "0")  # the check turned off
-    assert jaxvr.render_memory(vol, tf, cam, n_slices=256, gradient=True) == grad_need
+    # the forward render, and the gradient with the check turned off, pass it: traced only
+    jax.eval_shape(lambda t: jaxvr.render(vol, t, cam, n_slices=256), tf)
+    assert renderer.TRACES["render"] == traces + 1
+    monkeypatch.setenv(_checks.MEMORY_CHECK_ENV, "0")
+    jax.eval_shape(jax.grad(lambda t: jnp.sum(jaxvr.render(vol, t, cam, n_slices=256))), tf)
 
 
-def test_a_batch_of_cameras_needs_as_many_times_the_memory():
+def test_a_batch_of_cameras_side_by_side_needs_as_many_times_the_memory():
     vol, tf = _scene()
     one = jaxvr.look_at((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), image_size=(256, 256), width=2.4)
     four = jaxvr.orbit(4, radius=3.0, image_size=(256, 256), width=2.4)

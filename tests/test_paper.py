@@ -181,6 +181,7 @@ def test_fig5_kind_tiny(tmp_path):
 
 
 @needs_ct
+@pytest.mark.slow  # ~22 s; the fig5 and table1 kinds, run alike, stay in the default run
 def test_fig6_kind_tiny(tmp_path):
     run_dir, tables = run_tiny(tmp_path, {
         "kind": "paper_fig6", "name": "fig6",

@@ -191,8 +191,16 @@ OBJECT = [c for c in COMBINATIONS if c[1] == "object"]
 
 
 # Each combination, with a 2-D TF for linear lookups and a 1-D TF for nearest ones (every
-# program compiled costs seconds); the slow test below crosses them all with more examples.
-@pytest.mark.parametrize(("method", "slicing", "lookup"), VIEW, ids=_ids(VIEW))
+# program compiled costs seconds): in the default run each method once (the frustum with
+# fitting's 2-D linear lookups), the others under -m slow; the slow test below crosses them all
+# with more examples.
+DEFAULT_VIEW = {("frustum", "view", "linear"), ("segment", "view", "nearest"),
+                ("post", "view", "nearest")}
+
+
+@pytest.mark.parametrize(("method", "slicing", "lookup"), [
+    c if c in DEFAULT_VIEW else pytest.param(*c, marks=pytest.mark.slow) for c in VIEW],
+    ids=_ids(VIEW))
 @PROPERTY
 @given(field=fields(), data=st.data())
 def test_render_is_finite_with_finite_gradients(method, slicing, lookup, field, data):

@@ -131,22 +131,29 @@ def test_two_processes_never_hold_the_run_lock_at_once(tmp_path):
     assert not (tmp_path / ".lock").exists()
 
 
-def test_least_squares_never_reports_a_nan_loss_as_max_steps():
+def _lm_fit(tau, **kw):
     vol = jaxvr.datasets.default_scene(n=8)
     cam = jaxvr.look_at((2.6, -1.8, 1.6), (0, 0, 0), image_size=(6, 6), width=2.9)
+    tf = jaxvr.Grid.from_table(np.full((6, 6), tau, "f4"), np.full((6, 6, 3), 0.5, "f4"),
+                               domain=[(0, 1), (0, 2)], parameterization="bounded")
+    return jaxvr.fit(vol, cam, np.zeros((6, 6, 4), "f4"), tf, solver="lm", method="segment",
+                     n_slices=8, max_steps=2, progress=False, **kw)
 
-    def lm(tau, **kw):
-        tf = jaxvr.Grid.from_table(np.full((6, 6), tau, "f4"), np.full((6, 6, 3), 0.5, "f4"),
-                                   domain=[(0, 1), (0, 2)], parameterization="bounded")
-        return jaxvr.fit(vol, cam, np.zeros((6, 6, 4), "f4"), tf, solver="lm",
-                         method="segment", n_slices=8, max_steps=2, progress=False, **kw)
 
-    # issue 27's reproducer, an extinction near float32's largest: now a finite (opaque) fit
-    res = lm(3e38)
-    assert np.isfinite(res.loss) and res.status in ("max_steps", "converged"), res.status
-    # a loss that is NaN at every step (eps = 0 over empty bins) says so
-    res = lm(0.0, eps=0.0)
+def test_least_squares_never_reports_a_nan_loss_as_max_steps():
+    # a loss that is NaN at every step (eps = 0 over empty bins: the literal Eq. 8's 0/0) says
+    # so: "nonfinite", never "max_steps"
+    res = _lm_fit(0.0, eps=0.0)
     assert not np.isfinite(res.loss) and res.status == "nonfinite", (res.status, res.loss)
+
+
+# a second compile of the LM fit (eps is a compile-time constant), ~22 s; the render of such an
+# extinction is checked opaque in the default run (below)
+@pytest.mark.slow
+def test_least_squares_fits_an_extinction_near_the_largest_float():
+    # issue 27's reproducer, an extinction near float32's largest: now a finite (opaque) fit
+    res = _lm_fit(3e38)
+    assert np.isfinite(res.loss) and res.status in ("max_steps", "converged"), res.status
 
 
 def test_an_extinction_near_the_largest_float_renders_opaque_not_nan():
@@ -187,9 +194,20 @@ def test_resuming_from_a_file_that_is_not_a_checkpoint_names_it(tmp_path, conten
     vol = jaxvr.datasets.default_scene(n=8)
     cams = jaxvr.orbit(1, radius=3.0, image_size=(4, 4), width=2.9)
     tf = jaxvr.Grid.constant((4, 4), domain=[(0, 1), (0, 8)], tau=1.0)
-    with pytest.raises(ValueError, match="not a jaxvr fit checkpoint"):
-        jaxvr.fit(vol, cams, np.zeros((1, 4, 4, 4), np.float32), tf, max_steps=1, resume=bad,
-                  progress=False, n_slices=4)
+    compiles = []
+
+    def on(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(on)
+    try:
+        with pytest.raises(ValueError, match="not a jaxvr fit checkpoint"):
+            jaxvr.fit(vol, cams, np.zeros((1, 4, 4, 4), np.float32), tf, max_steps=1,
+                      resume=bad, progress=False, n_slices=4)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(on)
+    assert not compiles, compiles  # named before anything compiles
 
 
 def test_a_negative_standard_deviation_is_refused():
@@ -231,12 +249,12 @@ def test_a_grid_beyond_memory_is_refused_naming_it():
 def test_the_memory_check_compares_with_what_is_available(monkeypatch):
     from jaxvr import _checks
 
-    monkeypatch.setattr(_checks, "available_memory", lambda: 2 * 2**30)
+    monkeypatch.setattr(_checks, "available_memory", lambda device=None: 2 * 2**30)
     _checks.fits_in_memory(0.9 * 2**30, "a small request", "x")  # under half: passes
     with pytest.raises(ValueError, match=r"x: a big request needs about 1.1 GiB, and this "
                                          r"machine has 2 GiB available"):
         _checks.fits_in_memory(1.1 * 2**30, "a big request", "x")
-    monkeypatch.setattr(_checks, "available_memory", lambda: None)  # unknown: no check
+    monkeypatch.setattr(_checks, "available_memory", lambda device=None: None)  # unknown: no check
     _checks.fits_in_memory(1e30, "anything", "x")
 
 

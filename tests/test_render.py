@@ -85,6 +85,8 @@ def test_layered_volume_matches_closed_form():
     assert_close(img, np.broadcast_to(expect, img.shape), atol=1e-5, what="segment/exact")
 
 
+# the fixed-step path (the exact reference has its own tests, tests/test_ray_splitting.py)
+@pytest.mark.slow
 def test_reference_converges_in_step_and_subpixels():
     vol = datasets.marschner_lobb(17, dtype=F64)
     tf = step_tf(24, 0.55, 6.0)
@@ -406,7 +408,10 @@ def test_render_traces_once_per_configuration():
 # Robustness
 
 
-@pytest.mark.parametrize("method", ["post", "segment", "frustum"])
+# the frustum (corners, eye-space gradients) in the default run; post and segment, whose finite
+# values and gradients the property tests also check, under -m slow
+@pytest.mark.parametrize("method", [pytest.param("post", marks=pytest.mark.slow),
+                                    pytest.param("segment", marks=pytest.mark.slow), "frustum"])
 def test_no_nan_in_degenerate_scenes(method):
     ml = datasets.marschner_lobb(10, dtype=F64)
     # a constant field (zero gradient everywhere) on the same grid: the same compiled programs

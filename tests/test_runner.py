@@ -354,6 +354,7 @@ def test_time_vs_error_tiny(tmp_path):
     assert vtk or any(n.startswith("peer vtk_gpu skipped") for n in notes)
 
 
+@pytest.mark.slow  # ~23 s; the kind's view-aligned rows and bounded skips stay in the default run
 def test_time_vs_error_object_slicing_rows(tmp_path):
     """`slicings: [view, object]` adds one family per oversampling factor, each measured."""
     cfg = parse_config({"kind": "time_vs_error", "time_vs_error": {

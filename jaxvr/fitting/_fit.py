@@ -264,11 +264,10 @@ def _checked_views(cameras, targets, masks, weights, validation):
     return cams, tgt, msk, wts, val
 
 
-def _resumed(resume, y, state, history, solver_name, init):
-    """A fit's state from the checkpoint `resume`: `(y, state, best_y, best_loss, best_step,
-    start, note)`; `history` (a dict of lists) is filled in place. A checkpoint of another
-    solver gives its parameters and a fresh solver state (`init(y)`)."""
-    ck = load_checkpoint(resume)
+def _resumed(resume, ck, y, state, history, solver_name, init):
+    """A fit's state from the checkpoint `ck` (`load_checkpoint(resume)`): `(y, state, best_y,
+    best_loss, best_step, start, note)`; `history` (a dict of lists) is filled in place. A
+    checkpoint of another solver gives its parameters and a fresh solver state (`init(y)`)."""
     y = restore(y, ck["params"], "parameter")
     best_y = restore(y, ck["best_params"], "parameter")
     best_loss, best_step, start = ck["best_loss"], ck["best_step"], ck["step"]
@@ -418,6 +417,9 @@ def fit(
     checkpoint_every = _checks.count(checkpoint_every, "checkpoint_every")
     if checkpoint is not None:
         _check_checkpoint_path(checkpoint)
+    # read (and so checked) before anything compiles: a file that is not a checkpoint is
+    # named at once, not after the compile
+    resumed_ck = load_checkpoint(resume) if resume is not None else None
     rtol = _checks.real(rtol, "rtol", lo=0)
     atol = _checks.real(atol, "atol", lo=0)
     if _checks.is_tracer(integration.eps):
@@ -480,7 +482,7 @@ def fit(
     resumed_note = None
     if resume is not None:
         y, state, best_y, best_loss, best_step, start, resumed_note = _resumed(
-            resume, y, state, history, driver.name,
+            resume, resumed_ck, y, state, history, driver.name,
             lambda y: init_c(driver, objective, y))
 
     status, message = "max_steps", (f"stopped after the step budget (max_steps={max_steps}) "

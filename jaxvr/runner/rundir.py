@@ -100,9 +100,9 @@ def read_status(run_dir) -> dict:
 
 
 # a run directory's name: `<name>-<YYYYmmdd-HHMMSS>-<hash>`, then `-2`, `-3`, ... where taken;
-# `create_run_dir` builds it and `run_dir_name` matches it
+# `run_dir_name` builds it and `run_dir_pattern` matches it, both from `STAMP`
 STAMP = "%Y%m%d-%H%M%S"
-_STAMP_PATTERN = r"\d{8}-\d{6}"
+_STAMP_DIGITS = {"%Y": 4, "%m": 2, "%d": 2, "%H": 2, "%M": 2, "%S": 2}
 
 
 def run_dir_name(name: str, stamp: str, config_hash: str, n: int = 1) -> str:
@@ -113,7 +113,10 @@ def run_dir_name(name: str, stamp: str, config_hash: str, n: int = 1) -> str:
 
 def run_dir_pattern(config_hash: str) -> re.Pattern:
     """What `run_dir_name` gives for this hash, whatever the name, stamp and suffix."""
-    return re.compile(rf".+-{_STAMP_PATTERN}-{re.escape(config_hash)}(-\d+)?")
+    stamp = re.escape(STAMP)
+    for code, digits in _STAMP_DIGITS.items():
+        stamp = stamp.replace(re.escape(code), rf"\d{{{digits}}}")
+    return re.compile(rf".+-{stamp}-{re.escape(config_hash)}(-\d+)?")
 
 
 def create_run_dir(workdir, name: str, config_hash: str) -> Path:
